@@ -99,6 +99,18 @@ def test_budget_zero_and_missing_search_are_refused(tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("flag,value,expect", [("--init", "-1", "--init must be at least 0, got -1"),
+                                               ("--neighbours", "-2", "--neighbours must be at least 0, got -2"),
+                                               ("--sigma0", "0", "--sigma0 must be in (0, 1]")])
+def test_bad_search_settings_are_refused(tmp_path, capsys, flag, value, expect):
+    path = _write(tmp_path, GOOD + '[search.ranges]\n"leader.decel" = [1.0, 3.0]\n')
+    out = tmp_path / "out"
+    assert main(["falsify", str(path), "--budget", "5", flag, value, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and expect in err
+    assert not out.exists()
+
+
 def test_search_point_sets_maneuvers_outage_and_keys(tmp_path):
     scn = load_scenario(_write(tmp_path, GOOD + '[search.ranges]\n"leader.decel" = [1.0, 3.0]\n'))
     s = apply_search_point(scn, {"leader.decel": 2.7, "radio.outage_start": 1.5, "radio.outage_length": 0.8,
@@ -140,8 +152,8 @@ def short_search(tmp_path_factory):
     path.write_text(text)
     outs = []
     for name in ("a", "b"):
-        assert main(["falsify", str(path), "--budget", "12", "--seed", "3", "--popsize", "6", "--workers", "2",
-                     "--out", str(d / name)]) == 0
+        assert main(["falsify", str(path), "--budget", "14", "--seed", "3", "--popsize", "4", "--workers", "2",
+                     "--init", "4", "--neighbours", "2", "--out", str(d / name)]) == 0
         outs.append(d / name)
     return path, outs
 
@@ -153,7 +165,7 @@ def test_search_is_reproducible_and_writes_its_outputs(short_search):
     assert (a / "evaluations.csv").read_text() == (b / "evaluations.csv").read_text()
     assert (a / "worst.toml").read_text().split("\n", 1)[1] == (b / "worst.toml").read_text().split("\n", 1)[1]
     s = json.loads((a / "falsify.json").read_text())
-    assert s["evaluations"] == 12 and s["failed_evaluations"] == 0
+    assert s["evaluations"] == 14 and s["failed_evaluations"] == 0
     rows = list(csv.DictReader((a / "evaluations.csv").open()))
     rho = [float(r["rho"]) for r in rows]
     assert s["best_robustness"] == min(rho)
@@ -161,8 +173,30 @@ def test_search_is_reproducible_and_writes_its_outputs(short_search):
         assert float(r["rho"]) == pytest.approx(float(r["min_separation"]) - 10.0, abs=1e-9)
         assert (r["breached"] == "True") == (float(r["rho"]) < 0)
         assert float(r["rho_evasion"]) == pytest.approx(4.0 - float(r["longest_evasion"]), abs=1e-6)
-    # the generations after the first moved: CMA-ES sampled more than the first population's points
-    assert len({r["leader.decel"] for r in rows}) == 12
+    # every evaluation is at a point of its own (CMA-ES moved, the neighbours stepped off the incumbent)
+    assert len({r["leader.decel"] for r in rows}) == 14
+    # 4 design points, then generations of 4 CMA-ES points and 2 neighbours (the last one cut at the budget)
+    assert [r["source"] for r in rows] == ["init"] * 4 + (["cma"] * 4 + ["neighbour"] * 2) + ["cma"] * 4
+    for i, r in enumerate(rows):
+        if r["source"] != "neighbour":  # fresh noise: evaluation i (0-based) runs with seed S * 1e6 + i
+            assert int(r["seed"]) == 3 * 1_000_000 + i
+    # a neighbour keeps the run seed of the lowest robustness found before its generation (the design, rows 0-3)
+    inc = min(rows[:4], key=lambda r: float(r["rho"]))
+    assert {r["seed"] for r in rows[8:10]} == {inc["seed"]}
+    span = {"leader.decel": 2.0, "radio.outage_start": 20.0, "radio.outage_length": 5.0}
+    for r in rows[8:10]:  # and steps off the incumbent's point by about 0.05 of each range
+        steps = [abs(float(r[k]) - float(inc[k])) / v for k, v in span.items()]
+        assert max(steps) > 0 and max(steps) < 0.3
+
+
+def test_initial_design_is_a_stratified_sobol_net(short_search):
+    # 2^m scrambled Sobol points put exactly one point in each of the 2^m equal slices of every axis
+    _, (a, _) = short_search
+    rows = [r for r in csv.DictReader((a / "evaluations.csv").open()) if r["source"] == "init"]
+    ranges = {"leader.decel": (1.0, 3.0), "radio.outage_start": (5.0, 25.0), "radio.outage_length": (0.0, 5.0)}
+    for k, (lo, hi) in ranges.items():
+        cells = sorted(int((float(r[k]) - lo) / (hi - lo) * 4) for r in rows)
+        assert cells == [0, 1, 2, 3], k
 
 
 def test_worst_toml_is_a_plain_scenario_that_run_replays(short_search, tmp_path):
@@ -170,7 +204,8 @@ def test_worst_toml_is_a_plain_scenario_that_run_replays(short_search, tmp_path)
     s = json.loads((a / "falsify.json").read_text())
     worst = load_scenario(a / "worst.toml")
     assert worst.search is None
-    assert s["worst_seed"] == 3 * 1_000_000 + int(s["worst_evaluation"]) - 1  # evaluation i has its own seed
+    rows = list(csv.DictReader((a / "evaluations.csv").open()))
+    assert s["worst_seed"] == int(rows[s["worst_evaluation"] - 1]["seed"])
     assert main(["run", str(a / "worst.toml"), "--seed", str(s["worst_seed"]), "--no-plots",
                  "--out", str(tmp_path / "r")]) == 0
     replay = json.loads((tmp_path / "r" / "summary.json").read_text())

@@ -117,12 +117,19 @@ def _cmd_falsify(args) -> int:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     if args.popsize is not None and args.popsize < 2:
         raise UsageError(f"--popsize must be at least 2, got {args.popsize}")
+    if args.init < 0:
+        raise UsageError(f"--init must be at least 0, got {args.init}")
+    if args.neighbours < 0:
+        raise UsageError(f"--neighbours must be at least 0, got {args.neighbours}")
+    if not 0.0 < args.sigma0 <= 1.0:
+        raise UsageError(f"--sigma0 must be in (0, 1] (units of each range), got {args.sigma0}")
     if scn.search is None:
         raise UsageError(f"{args.scenario}: no [search] table, nothing to search (see docs/campaign.md)")
     scn = _with_filter(scn, args.filter)
     out = Path(args.out) if args.out else Path("campaigns") / f"{scn.name}-falsify-s{args.seed}"
     s = falsify(scn, args.budget, args.seed, out, workers=args.workers, scheduler=args.scheduler,
-                popsize=args.popsize, until_breach=args.until_breach, fixed_noise=args.fixed_noise, cmd=_command_line("wingguard falsify"))
+                popsize=args.popsize, until_breach=args.until_breach, fixed_noise=args.fixed_noise,
+                init=args.init, neighbours=args.neighbours, sigma0=args.sigma0, cmd=_command_line("wingguard falsify"))
     rec = run_closed_loop(s["_worst_scenario"], s["worst_seed"])
     replayed = float(rec.data["r_true"].min())
     point = ", ".join(f"{k} = {v:.4g}" for k, v in s["worst_point"].items())
@@ -143,6 +150,8 @@ def _cmd_falsify(args) -> int:
 
 def add_commands(sub) -> None:
     """Register ``campaign`` on the CLI's subparsers."""
+    from .search.falsify import INIT, NEIGHBOURS, SIGMA0
+
     c = sub.add_parser("campaign", help="Monte Carlo safety campaign on Dask (guarded vs unguarded twins)",
                        description="Run every seed twice, with the guard and without, for each sweep point and "
                                    "filter, on a local Dask cluster (or --scheduler); write results/ (Parquet), "
@@ -181,6 +190,12 @@ def add_commands(sub) -> None:
     f.add_argument("--workers", type=int, help="local Dask workers (default: the core count)")
     f.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="use an existing Dask scheduler")
     f.add_argument("--popsize", type=int, help="CMA-ES population (default 4 + 3 ln d)")
+    f.add_argument("--init", type=int, default=INIT,
+                   help=f"points of the initial Sobol design, each with its own run seed (default {INIT}; 0 = none)")
+    f.add_argument("--sigma0", type=float, default=SIGMA0,
+                   help=f"CMA-ES initial step, in units of each range (default {SIGMA0})")
+    f.add_argument("--neighbours", type=int, default=NEIGHBOURS,
+                   help=f"evaluations per generation near the incumbent, with its run seed (default {NEIGHBOURS})")
     f.add_argument("--until-breach", action="store_true", help="stop after the generation with the first breach")
     f.set_defaults(func=_cmd_falsify)
 

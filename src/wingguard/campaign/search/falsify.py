@@ -31,7 +31,10 @@ from .evaluate import Evaluator
 
 __all__ = ["falsify", "scenario_toml", "write_worst"]
 
-SIGMA0 = 0.3  # initial CMA-ES step size, in units of each range
+SIGMA0 = 0.2  # initial CMA-ES step size, in units of each range
+INIT = 8  # points of the initial Sobol design
+NEIGHBOURS = 8  # evaluations per generation around the incumbent, with its run seed
+NEIGHBOUR_STEP = 0.1  # their step, in units of each range
 
 
 SEED_STRIDE = 1_000_000
@@ -97,39 +100,79 @@ def _plot(rows: list[dict], r_safe_hit: int | None, path: Path, title: str) -> N
     plt.close(fig)
 
 
+def _neighbours(inc: dict, k: int, step: float, rng: np.random.Generator) -> list[np.ndarray]:
+    """``k`` points around the incumbent's: Gaussian steps of ``step`` (unit-cube units), clipped to the box."""
+    u0 = np.asarray(inc["u"], float)
+    return [np.clip(u0 + rng.normal(0.0, step, u0.size), 0.0, 1.0) for _ in range(k)]
+
+
 def falsify(scn: Scenario, budget: int, seed: int, out: Path, *, workers: int | None = None,
             scheduler: str | None = None, popsize: int | None = None, until_breach: bool = False,
-            progress: bool = True, fixed_noise: bool = False, cmd: str = "wingguard falsify") -> dict:
-    """Search for the minimum separation robustness; writes the outputs to ``out`` and returns the summary."""
+            progress: bool = True, fixed_noise: bool = False, init: int = INIT, neighbours: int = NEIGHBOURS,
+            sigma0: float = SIGMA0, neighbour_step: float = NEIGHBOUR_STEP, cmd: str = "wingguard falsify") -> dict:
+    """Search for the minimum separation robustness; writes the outputs to ``out`` and returns the summary.
+
+    ``init`` points of a scrambled Sobol design come first (fresh seeds); CMA-ES then starts at the
+    best of them (the centre without a design) with step ``sigma0``. Each generation adds
+    ``neighbours`` evaluations around the incumbent (the lowest robustness so far) that keep its run
+    seed: the noise realization that brought it close is kept while the point moves a little.
+    """
     import cma
+    from scipy.stats import qmc
     from tqdm import tqdm
 
     if budget < 1:
         raise UsageError(f"--budget must be at least 1, got {budget}")
+    if init < 0 or neighbours < 0:
+        raise UsageError(f"--init and --neighbours must be at least 0, got {init} and {neighbours}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     bar = tqdm(total=budget, unit="run", desc=f"falsify {scn.name}", disable=not progress, dynamic_ncols=True)
     rows: list[dict] = []
+    rng = np.random.default_rng([seed, 5])
+
+    def breached() -> bool:
+        return any(r["ok"] and r["rho"] < 0 for r in rows)
+
+    def run(points: list, sources: list[str], seeds: list[int | None], ev: Evaluator) -> list[dict]:
+        room = budget - len(rows)
+        points, sources, seeds = points[:room], sources[:room], seeds[:room]
+        jobs = [(len(rows) + i, ev.space.point(u), run_seed(seed, len(rows) + i, fixed_noise) if sd is None else sd)
+                for i, (u, sd) in enumerate(zip(points, seeds))]
+        got = ev.evaluate(jobs)
+        for u, src, r in zip(points, sources, got):
+            r["u"] = [float(x) for x in u]
+            r["source"] = src
+        rows.extend(got)
+        return got
+
     with Evaluator(scn, workers, scheduler, progress=bar.update) as ev:
         space = ev.space
+        x0 = [0.5] * space.dim
+        sobol = qmc.Sobol(space.dim, scramble=True, seed=np.random.default_rng([seed, 3]))
+        if init > 0:
+            design = sobol.random(init)
+            got = run(list(design), ["init"] * len(design), [None] * len(design), ev)
+            ok0 = [r for r in got if r["ok"]]
+            if ok0:
+                x0 = min(ok0, key=lambda r: r["rho"])["u"]
         opts = {"bounds": [0.0, 1.0], "seed": seed + 1, "verbose": -9}  # cma: seed 0 would mean "from the clock"
         if popsize:
             opts["popsize"] = popsize
-        es = cma.CMAEvolutionStrategy([0.5] * space.dim, SIGMA0, opts)
-        while len(rows) < budget:
+        es = cma.CMAEvolutionStrategy(x0, sigma0, opts)
+        while len(rows) < budget and not (until_breach and breached()):
             U = es.ask()
-            U = U[: budget - len(rows)]
-            jobs = [(len(rows) + i, space.point(u), run_seed(seed, len(rows) + i, fixed_noise))
-                    for i, u in enumerate(U)]
-            got = ev.evaluate(jobs)
-            for u, r in zip(U, got):
-                r["u"] = [float(x) for x in u]
-            rows.extend(got)
-            if len(U) == es.popsize:
-                es.tell(U, [_fitness(r) for r in got])
-            if until_breach and any(r["ok"] and r["rho"] < 0 for r in rows):
-                break
+            pts, src, sds = list(U), ["cma"] * len(U), [None] * len(U)
+            ok = [r for r in rows if r["ok"]]
+            if neighbours and ok:
+                inc = min(ok, key=lambda r: r["rho"])
+                pts += _neighbours(inc, neighbours, neighbour_step, rng)
+                src += ["neighbour"] * neighbours
+                sds += [inc["seed"]] * neighbours
+            got = run(pts, src, sds, ev)
+            if len(got) >= len(U):
+                es.tell(U, [_fitness(r) for r in got[: len(U)]])
     bar.close()
     ok = [r for r in rows if r["ok"]]
     if not ok:
@@ -139,9 +182,13 @@ def falsify(scn: Scenario, budget: int, seed: int, out: Path, *, workers: int | 
     worst_scn = write_worst(scn, worst["point"], worst["seed"], out / "worst.toml", cmd)
     summary = {
         "scenario": scn.name, "filter": scn.filter.name, "trigger": scn.guard.trigger, "seed": seed,
-        "noise": "fixed: run seed S" if fixed_noise else "searched: run seed S * 1e6 + evaluation",
+        "noise": "fixed: run seed S" if fixed_noise else
+        "searched: run seed S * 1e6 + evaluation; neighbours keep the incumbent's",
         "worst_seed": worst["seed"], "worst_evaluation": worst["index"] + 1, "budget": budget, "evaluations": len(rows), "failed_evaluations": len(rows) - len(ok),
-        "optimizer": f"CMA-ES (cma {cma.__version__}), popsize {es.popsize}, sigma0 {SIGMA0} of each range",
+        "optimizer": (f"Sobol design of {init}, then CMA-ES (cma {cma.__version__}), popsize {popsize or 'default'}, "
+                      f"sigma0 {sigma0} of each range, from the design's best; {neighbours} neighbours per "
+                      f"generation (step {neighbour_step}, the incumbent's run seed)"),
+        "evaluations_by_source": {k: sum(r["source"] == k for r in rows) for k in ("init", "cma", "neighbour")},
         "space": {k: list(v) for k, v in scn.search.ranges.items()},
         "specification": f"always (r >= {scn.guard.r_safe:g}); always (evade_age <= {space.evasion_limit:g})",
         "best_robustness": worst["rho"], "breach_found": worst["rho"] < 0, "first_breach_evaluation": first,
@@ -155,10 +202,10 @@ def falsify(scn: Scenario, budget: int, seed: int, out: Path, *, workers: int | 
     keys = list(scn.search.ranges)
     with open(out / "evaluations.csv.tmp", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["evaluation", "seed", *keys, "rho", "rho_evasion", "min_separation", "breached",
+        w.writerow(["evaluation", "source", "seed", *keys, "rho", "rho_evasion", "min_separation", "breached",
                     "n_evasions", "longest_evasion", "error"])
         for i, r in enumerate(rows):
-            w.writerow([i + 1, r["seed"], *[repr(r["point"][k]) for k in keys], r["rho"], r["rho_evasion"],
+            w.writerow([i + 1, r["source"], r["seed"], *[repr(r["point"][k]) for k in keys], r["rho"], r["rho_evasion"],
                         r["min_separation"], r["breached"], r["n_evasions"], r["longest_evasion"], r["error"] or ""])
     (out / "evaluations.csv.tmp").replace(out / "evaluations.csv")
     title = (f"{scn.name} ({scn.filter.name}, {scn.guard.trigger}), seed {seed}: best robustness "
