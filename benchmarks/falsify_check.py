@@ -20,13 +20,18 @@ README's 6/200 for akf), and the commit it measured.
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import subprocess
 import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
+from wingguard.campaign.search.evaluate import Evaluator
 from wingguard.campaign.search.falsify import falsify
+from wingguard.campaign.stats import clopper_pearson
 from wingguard.config import load_scenario
 
 VARIANTS = {
@@ -38,6 +43,22 @@ VARIANTS = {
 }
 
 
+MC_SEED_BASE = 500_000
+
+
+def plain_mc(scn, n: int, point: dict, workers: int) -> None:
+    """Guarded runs at one point with fresh seeds: the breach rate a search is compared with."""
+    t0 = time.perf_counter()
+    with Evaluator(scn, workers) as ev:
+        rows = ev.evaluate([(k, point, MC_SEED_BASE + k) for k in range(n)])
+    rho = np.array([r["rho"] for r in rows])
+    k = int((rho < 0).sum())
+    lo, hi = clopper_pearson(k, n, 0.95)
+    print(f"plain Monte Carlo at {point or 'the nominal point'}, seeds {MC_SEED_BASE}..{MC_SEED_BASE + n - 1}: "
+          f"{k}/{n} breaches = {k / n:.2%} [{lo:.2%}, {hi:.2%}]; robustness {rho.mean():.3f} +- {rho.std():.3f} m, "
+          f"min {rho.min():+.3f} m; {time.perf_counter() - t0:.0f} s", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenario")
@@ -47,17 +68,26 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--variants", default="cma,default", help=f"comma-separated, from {', '.join(VARIANTS)}")
     ap.add_argument("--p", type=float, default=0.03, help="plain Monte Carlo's per-run breach probability")
+    ap.add_argument("--mc", type=int, default=0, metavar="N",
+                    help="also run plain Monte Carlo: N guarded runs at --mc-point, run seeds 500000 + k")
+    ap.add_argument("--mc-point", default="{}", metavar="JSON",
+                    help='[search] keys to set for --mc, e.g. \'{"leader.decel": 3.0}\' (default: the nominal point)')
     args = ap.parse_args()
     scn = load_scenario(args.scenario)
     if args.filter:
         scn = scn.with_overrides(**{"filter.name": args.filter})
     rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                          cwd=Path(__file__).parent).stdout.strip() or "unknown"
+    if subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True,
+                      cwd=Path(__file__).parent).stdout.strip():
+        rev += " with uncommitted changes"
     print(f"{scn.name} ({scn.filter.name}, {scn.guard.trigger} trigger), budget {args.budget}, commit {rev}")
     seeds = [int(x) for x in args.seeds.split(",")]
+    if args.mc:
+        plain_mc(scn, args.mc, json.loads(args.mc_point), args.workers)
     medians = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for name in args.variants.split(","):
+        for name in filter(None, args.variants.split(",")):
             needed, runs, t0 = [], 0, time.perf_counter()
             for s in seeds:
                 summ = falsify(scn, args.budget, s, Path(tmp) / f"{name}-s{s}", workers=args.workers,

@@ -86,7 +86,13 @@ def _plot(rows: list[dict], r_safe_hit: int | None, path: Path, title: str) -> N
     n = np.arange(1, len(rho) + 1)
     best = np.fmin.accumulate(np.where(np.isfinite(rho), rho, np.inf))
     fig, ax = plt.subplots(figsize=(9, 4.5), constrained_layout=True)
-    ax.scatter(n, rho, s=10, color="tab:blue", alpha=0.6, label="evaluation")
+    src = np.array([r.get("source", "cma") for r in rows])
+    for name, color, label in (("init", "tab:green", "Sobol design (fresh noise)"),
+                               ("cma", "tab:blue", "CMA-ES (fresh noise)"),
+                               ("neighbour", "tab:orange", "neighbour of the closest miss (its run seed)")):
+        m = src == name
+        if m.any():
+            ax.scatter(n[m], rho[m], s=10, color=color, alpha=0.7, label=label)
     ax.step(n, best, where="post", color="k", label="best so far")
     ax.axhline(0.0, color="tab:red", ls="--", label="r = r_safe (breach below)")
     if r_safe_hit is not None:
