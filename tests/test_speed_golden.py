@@ -1,0 +1,58 @@
+"""Speed work leaves results alone: a few runs of the speed golden, re-run and compared byte for byte.
+
+tests/golden/speed_summaries.json holds 80 runs (20 seeds of paper and bench, guard on and off, 60 s)
+recorded by benchmarks/record_golden.py, which also checks all of them (``--check``). A deliberate change
+of results re-records the file; an optimisation must not change one byte of it.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from wingguard.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+_spec = importlib.util.spec_from_file_location("record_golden", ROOT / "benchmarks" / "record_golden.py")
+golden_mod = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(golden_mod)
+GOLDEN = json.loads(golden_mod.GOLDEN.read_text())
+
+# four of the 80: both scenarios, guard on and off, seeds spread over the recorded range
+SUBSET = [("paper", 0, True), ("paper", 7, False), ("bench", 13, True), ("bench", 19, False)]
+
+
+def test_the_golden_covers_what_it_says():
+    runs = GOLDEN["runs"]
+    assert len(runs) == 80
+    for s in ("paper", "bench"):
+        for seed in range(20):
+            for g in (True, False):
+                entry = runs[golden_mod.key(s, seed, g)]
+                assert entry["summary"]["scenario"] == s and entry["summary"]["seed"] == seed
+                assert entry["summary"]["guard"] is g and entry["summary"]["duration"] == GOLDEN["duration"]
+                # summary.json holds no wall-clock figure: those are in host_timing.json
+                assert "deadline_overruns" not in entry["summary"]
+    # the recorded runs do exercise the guard: some guarded runs evade, some unguarded ones breach
+    assert any(e["summary"]["evasions"] for k, e in runs.items() if k.endswith("-guard"))
+    assert any(e["summary"]["breaches"] for k, e in runs.items() if k.endswith("-noguard"))
+
+
+@pytest.mark.parametrize("scenario,seed,guard", SUBSET)
+def test_runs_are_byte_identical_to_the_golden(scenario, seed, guard):
+    entry = GOLDEN["runs"][golden_mod.key(scenario, seed, guard)]
+    got = golden_mod.record_one(scenario, seed, guard, GOLDEN["duration"])
+    assert golden_mod.summary_text(got["summary"]) == golden_mod.summary_text(entry["summary"])
+    assert got["timeseries_sha256"] == entry["timeseries_sha256"]
+
+
+def test_wingguard_run_writes_the_golden_summary_bytes(tmp_path):
+    """The CLI's own summary.json file, not only summarize(): the bytes a user gets."""
+    out = tmp_path / "r"
+    assert main(["run", "bench", "--seed", "5", "--duration", str(GOLDEN["duration"]), "--no-plots",
+                 "--out", str(out)]) == 0
+    written = (out / "summary.json").read_bytes()
+    assert written == golden_mod.summary_text(GOLDEN["runs"]["bench-5-guard"]["summary"]).encode()
