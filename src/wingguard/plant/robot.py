@@ -74,26 +74,49 @@ class DiffDriveRobot:
         return 0.5 * (al + ar), (ar - al) / self.b
 
     def kinematics(self) -> tuple[float, float, float, float]:
-        """World-frame velocity (vx, vy) and acceleration (ax, ay) now, analytic."""
-        c, s = math.cos(self.theta), math.sin(self.theta)
-        v, w = self.v, self.omega
-        vdot, _ = self.accel()
+        """World-frame velocity (vx, vy) and acceleration (ax, ay) now, analytic.
+
+        ``v``, ``omega`` and :meth:`accel` evaluated inline (same operations, same order).
+        """
+        th = self.theta
+        c, s = math.cos(th), math.sin(th)
+        vl, vr, tau, am = self.vl, self.vr, self.tau, self.a_max
+        al = (self.cmd_l - vl) / tau
+        al = am if al > am else (-am if al < -am else al)
+        ar = (self.cmd_r - vr) / tau
+        ar = am if ar > am else (-am if ar < -am else ar)
+        v, w = 0.5 * (vl + vr), (vr - vl) / self.b
+        vdot = 0.5 * (al + ar)
         return v * c, v * s, vdot * c - v * w * s, vdot * s + v * w * c
 
     def advance(self, dt: float, substeps: int = 4) -> None:
-        """Integrate the dynamics over dt seconds."""
+        """Integrate the dynamics over dt seconds.
+
+        Each sub-step: both wheels follow their clipped lag for h = dt / substeps
+        (explicit Euler), then the pose moves by the midpoint rule. The body is the
+        straightforward per-step evaluation with attribute look-ups hoisted into
+        locals; every float operation is the same, in the same order, so the results
+        are bit for bit those of computing ``v``, ``omega`` and ``_wheel_accel`` anew
+        at each sub-step (tests/test_motor.py checks it against that form).
+        """
         h = dt / substeps
+        cmd_l, cmd_r, tau, am, b = self.cmd_l, self.cmd_r, self.tau, self.a_max, self.b
+        nam = -am
+        vl, vr, x, y, th0, odo = self.vl, self.vr, self.x, self.y, self.theta, self.odometer
+        cos, sin = math.cos, math.sin
         for _ in range(substeps):
-            al = self._wheel_accel(self.cmd_l, self.vl)
-            ar = self._wheel_accel(self.cmd_r, self.vr)
-            v0, w0 = self.v, self.omega
-            self.vl += al * h
-            self.vr += ar * h
-            v1, w1 = self.v, self.omega
+            al = (cmd_l - vl) / tau
+            al = am if al > am else (nam if al < nam else al)
+            ar = (cmd_r - vr) / tau
+            ar = am if ar > am else (nam if ar < nam else ar)
+            v0, w0 = 0.5 * (vl + vr), (vr - vl) / b
+            vl += al * h
+            vr += ar * h
             # midpoint rule for the pose
-            vm, wm = 0.5 * (v0 + v1), 0.5 * (w0 + w1)
-            th = self.theta + 0.5 * wm * h
-            self.x += vm * math.cos(th) * h
-            self.y += vm * math.sin(th) * h
-            self.theta += wm * h
-            self.odometer += abs(vm) * h
+            vm, wm = 0.5 * (v0 + 0.5 * (vl + vr)), 0.5 * (w0 + (vr - vl) / b)
+            th = th0 + 0.5 * wm * h
+            x += vm * cos(th) * h
+            y += vm * sin(th) * h
+            th0 += wm * h
+            odo += abs(vm) * h
+        self.vl, self.vr, self.x, self.y, self.theta, self.odometer = vl, vr, x, y, th0, odo

@@ -338,7 +338,49 @@ class RadioChannel(SharedChannel):
         payload : bytes
             RF data (normally :func:`~wingguard.radio.payload.encode_payload`).
         """
-        super().send(t, payload, 0)
+        # SharedChannel.send for one transmitter and one link, with what cannot happen there left out: no other
+        # node's frame to defer to (the carrier sense wait is the node's own last frame) or to collide with, so
+        # no record of the air is kept. The same draws, in the same order, and the same arithmetic (the loss
+        # chain, corruption and timing of every frame are those of SharedChannel: tests/test_fast_paths.py).
+        cfg, link = self.cfg, self._link
+        u_ge, u_loss, u_access, u_corrupt, u_pos, u_mask = link.next_draws()
+        frame = transmit_request_frame(payload, self.sent_by[0])
+        self.sent_by[0] += 1
+        self.sent += 1
+        self.last_tx_frame = frame
+        tx_done = max(t, self._tx_free[0]) + len(frame) * self._byte_time
+        self._tx_free[0] = tx_done
+        n = len(payload)
+        air = self._air_time.get(n)
+        if air is None:
+            air = self._air_time[n] = air_time(n, cfg.air_bitrate)
+        start = max(tx_done, max(tx_done, self._own_air_free[0])) + u_access * cfg.access_delay_max
+        end = start + air
+        self._own_air_free[0] = end
+        outage = bool(self._outages) and self.in_outage(t)
+        link.sent += 1
+        if link.bad:
+            link.bad = u_ge >= cfg.p_bad_to_good
+        else:
+            link.bad = u_ge < cfg.p_good_to_bad
+        if outage or u_loss < (cfg.loss_bad if link.bad else cfg.loss_good):
+            link.lost += 1
+            self.lost += 1
+            self.lost_outage += outage
+            return
+        rx_bytes = receive_packet_frame(payload, self.addresses[0])
+        if u_corrupt < cfg.corrupt_prob:
+            i = int(u_pos * len(rx_bytes))
+            rx_bytes = rx_bytes[:i] + bytes((rx_bytes[i] ^ (1 + int(u_mask * 255)),)) + rx_bytes[i + 1:]
+            link.corrupted += 1
+            self.corrupted += 1
+        begin = max(end, self._rx_free[1])
+        self._rx_free[1] = begin + len(rx_bytes) * self._byte_time
+        self._rx_queue[1].append([begin, rx_bytes, 0, False])
+        link.delivered += 1
+        self.delivered += 1
+        self.last_latency = self._rx_free[1] - t
+        self._latency_sum += self.last_latency
 
     def receive(self, t: float, rx: int = 1) -> bytes:
         """Read the wingman's UART: every byte received by time ``t`` not read yet (may end inside a frame)."""

@@ -10,8 +10,6 @@ rate into a :class:`~wingguard.radio.channel.RadioChannel`.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
-
 import numpy as np
 
 from wingguard.radio.channel import RadioChannel
@@ -180,11 +178,11 @@ class LeaderRadio:
                 self._noise = self._rng.standard_normal((256, 3)).tolist()
             nx, ny, nv = self._noise.pop()
             sp, sv = self.position_noise_std, self.speed_noise_std
-            sent = replace(
-                state, x=state.x + sp * nx, y=state.y + sp * ny, speed=state.speed + sv * nv, seq=self.seq
-            )
+            sent = LeaderState(state.t, state.x + sp * nx, state.y + sp * ny, state.heading,
+                               state.speed + sv * nv, state.accel_cmd, state.maneuver, self.seq)
         else:
-            sent = replace(state, seq=self.seq)
+            sent = LeaderState(state.t, state.x, state.y, state.heading, state.speed, state.accel_cmd,
+                               state.maneuver, self.seq)
         self.channel.send(t, encode_payload(sent))
         self.seq = (self.seq + 1) % SEQ_MODULUS
         self.sent += 1

@@ -1,14 +1,20 @@
 """XBee API frames (API mode 2, escaped) and a streaming frame reader.
 
-Frames are built and parsed by digi-xbee's packet classes
-(:class:`~digi.xbee.packets.common.TransmitPacket`,
-:class:`~digi.xbee.packets.common.ReceivePacket`,
-:func:`~digi.xbee.packets.factory.build_frame`); this module only adds the
-addresses and options this system uses, and the byte-stream framing:
-digi-xbee's own (``XBeeSerialPort.wait_for_frame``) needs a blocking serial
-port and, trusting the length field, can swallow the frame after a corrupted
-one, so :class:`FrameReader` splits the stream itself and hands each
-complete unescaped frame to digi-xbee's ``ReceivePacket`` parser.
+The frames this system writes (Transmit Request 0x10, Receive Packet 0x90)
+are laid out and escaped here directly, byte for byte as digi-xbee's packet
+classes (:class:`~digi.xbee.packets.common.TransmitPacket`,
+:class:`~digi.xbee.packets.common.ReceivePacket`) output them: building every
+frame through digi's objects took a fifth of a simulated run. The digi-built
+twins (:func:`digi_transmit_request_frame`, :func:`digi_receive_packet_frame`,
+:func:`digi_rf_data`) stay here as the reference, and tests/test_fast_paths.py
+checks with hypothesis that both give the same bytes on arbitrary payloads,
+frame ids, sources and streams. :func:`parse_frame` (any frame type) is
+digi-xbee's :func:`~digi.xbee.packets.factory.build_frame`. The byte-stream
+framing is ours: digi-xbee's own (``XBeeSerialPort.wait_for_frame``) needs a
+blocking serial port and, trusting the length field, can swallow the frame
+after a corrupted one, so :class:`FrameReader` splits the stream itself and
+takes the RF data out of each complete unescaped Receive Packet as
+digi-xbee's ``ReceivePacket`` parser would.
 
 An API frame on the UART, before escaping::
 
@@ -55,6 +61,9 @@ __all__ = [
     "frame_id_for",
     "transmit_request_frame",
     "receive_packet_frame",
+    "digi_transmit_request_frame",
+    "digi_receive_packet_frame",
+    "digi_rf_data",
     "parse_frame",
     "unescape",
 ]
@@ -100,8 +109,38 @@ def frame_id_for(seq: int) -> int:
     return 1 + seq % 255
 
 
-def transmit_request_frame(payload: bytes, seq: int) -> bytes:
+# the fixed head of every frame this system writes (frame data after the type byte, up to the RF data)
+_TX_HEAD = BROADCAST_ADDR64.to_bytes(8, "big") + UNKNOWN_ADDR16.to_bytes(2, "big") + bytes((0, _TX_OPTIONS))
+_TX_HEAD_SUM = TRANSMIT_REQUEST + sum(_TX_HEAD)
+
+
+@lru_cache(maxsize=64)
+def _rx_head(source64: int) -> tuple[bytes, int]:
+    head = bytes((RECEIVE_PACKET,)) + source64.to_bytes(8, "big") + UNKNOWN_ADDR16.to_bytes(2, "big") + \
+        bytes((_RX_OPTIONS,))
+    return head, sum(head)
+
+
+def _escape(body: bytes) -> bytes:
+    """API mode 2 escaping of everything after the start delimiter: 0x7D first, its output is not re-read."""
+    return body.replace(b"\x7d", b"\x7d\x5d").replace(b"\x7e", b"\x7d\x5e").replace(
+        b"\x11", b"\x7d\x31").replace(b"\x13", b"\x7d\x33")
+
+
+def _frame(data: bytes, data_sum: int, escaped: bool) -> bytes:
+    """0x7E, length, frame data, checksum; escaped (API 2) or not (API 1)."""
+    n = len(data)
+    body = bytes((n >> 8, n & 0xFF)) + data + bytes((0xFF - (data_sum & 0xFF),))
+    return b"\x7e" + (_escape(body) if escaped else body)
+
+
+def transmit_request_frame(payload: bytes, seq: int, escaped: bool = True) -> bytes:
     """Escaped Transmit Request (0x10) broadcasting ``payload``.
+
+    The bytes are those of digi-xbee's ``TransmitPacket(...).output(escaped=True)``
+    for this frame (built here directly, ten times faster;
+    tests/test_fast_paths.py checks byte equality with digi-xbee on arbitrary
+    payloads and frame ids, API 1 and API 2).
 
     Parameters
     ----------
@@ -109,20 +148,25 @@ def transmit_request_frame(payload: bytes, seq: int) -> bytes:
         RF data, at most the module's maximum payload (NP).
     seq : int
         Frame counter of the sender; sets the frame id (:func:`frame_id_for`).
+    escaped : bool
+        API mode 2 (escaped, the default) or API mode 1.
 
     Returns
     -------
     bytes
         The frame as the leader's host writes it on its UART (API mode 2).
     """
-    packet = TransmitPacket(
-        frame_id_for(seq), _BROADCAST64, _UNKNOWN16, 0, _TX_OPTIONS, rf_data=bytearray(payload), op_mode=MODE
-    )
-    return bytes(packet.output(escaped=True))
+    fid = frame_id_for(seq)
+    payload = bytes(payload)
+    data = bytes((TRANSMIT_REQUEST, fid)) + _TX_HEAD + payload
+    return _frame(data, _TX_HEAD_SUM + fid + sum(payload), escaped)
 
 
-def receive_packet_frame(payload: bytes, source64: int = LEADER_ADDR64) -> bytes:
+def receive_packet_frame(payload: bytes, source64: int = LEADER_ADDR64, escaped: bool = True) -> bytes:
     """Escaped Receive Packet (0x90) delivering a broadcast ``payload``.
+
+    The bytes are those of digi-xbee's ``ReceivePacket(...).output(escaped=True)``
+    (built directly; tests/test_fast_paths.py checks byte equality with digi-xbee).
 
     Parameters
     ----------
@@ -130,16 +174,33 @@ def receive_packet_frame(payload: bytes, source64: int = LEADER_ADDR64) -> bytes
         RF data as received over the air.
     source64 : int
         64-bit address of the sending XBee.
+    escaped : bool
+        API mode 2 (escaped, the default) or API mode 1.
 
     Returns
     -------
     bytes
         The frame the wingman's XBee writes on its UART (API mode 2).
     """
+    head, head_sum = _rx_head(source64)
+    payload = bytes(payload)
+    return _frame(head + payload, head_sum + sum(payload), escaped)
+
+
+def digi_transmit_request_frame(payload: bytes, seq: int, escaped: bool = True) -> bytes:
+    """:func:`transmit_request_frame` through digi-xbee's ``TransmitPacket`` (the reference of the fast path)."""
+    packet = TransmitPacket(
+        frame_id_for(seq), _BROADCAST64, _UNKNOWN16, 0, _TX_OPTIONS, rf_data=bytearray(payload), op_mode=MODE
+    )
+    return bytes(packet.output(escaped=escaped))
+
+
+def digi_receive_packet_frame(payload: bytes, source64: int = LEADER_ADDR64, escaped: bool = True) -> bytes:
+    """:func:`receive_packet_frame` through digi-xbee's ``ReceivePacket`` (the reference of the fast path)."""
     packet = ReceivePacket(
         _addr64(source64), _UNKNOWN16, _RX_OPTIONS, rf_data=bytearray(payload), op_mode=MODE
     )
-    return bytes(packet.output(escaped=True))
+    return bytes(packet.output(escaped=escaped))
 
 
 # escape pairs, 0x7D 0x5D last: its output 0x7D must not be read again
@@ -331,19 +392,42 @@ class FrameReader:
         if self._source is not None and end >= 14 and raw[3:11] != self._source:
             self.foreign_frames += 1  # another agent's broadcast: not parsed at all (cheap in a convoy)
             return None
-        try:  # type known: digi's ReceivePacket parser directly (the factory's lookup costs 6 us)
-            packet = ReceivePacket.create_packet(bytearray(b"\x7e" + raw[:end]), MODE)
-        except (InvalidPacketException, InvalidOperatingModeException, IndexError):
+        data = self._rf_data(raw, end)
+        if data is None:
             self.malformed += 1  # e.g. a Receive Packet shorter than its header
             return None
         if self._source is not None and raw[3:11] != self._source:
             self.foreign_frames += 1
             return None
-        data = packet.rf_data
-        data = b"" if data is None else bytes(data)
         if self.rf_check is not None and not self.rf_check(data):
             self.checksum_errors += 1
             self.rf_check_errors += 1
             return None
         self.frames_ok += 1
         return data
+
+    @staticmethod
+    def _rf_data(raw: bytes, end: int) -> bytes | None:
+        """RF data of a Receive Packet whose checksum and type byte passed; None if it is malformed.
+
+        ``raw`` is the unescaped frame after the start delimiter (length, frame
+        data, checksum, maybe more), ``end`` = length + 3. What digi-xbee's
+        ``ReceivePacket.create_packet`` returns for such a frame, without
+        building its objects: it refuses a frame shorter than its 16-byte
+        header and gives the bytes between the 16-bit address + options and
+        the checksum (tests/test_fast_paths.py compares the two readers on
+        arbitrary streams).
+        """
+        if end < RX_OVERHEAD - 1:
+            return None
+        return bytes(raw[RX_OVERHEAD - 2:end - 1])
+
+
+def digi_rf_data(raw: bytes, end: int) -> bytes | None:
+    """:meth:`FrameReader._rf_data` through digi-xbee's ``ReceivePacket`` parser (the reference of the fast path)."""
+    try:
+        packet = ReceivePacket.create_packet(bytearray(b"\x7e" + raw[:end]), MODE)
+    except (InvalidPacketException, InvalidOperatingModeException, IndexError):
+        return None
+    data = packet.rf_data
+    return b"" if data is None else bytes(data)

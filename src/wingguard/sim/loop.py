@@ -150,9 +150,12 @@ class AgentRecord:
     phase: float  # s, its cycle start after the leader's clock tick
 
 
-def truth_columns(world: World, i: int = 1) -> dict:
-    """The plant's columns of wingman i's time series at its cycle start ("leader" = the agent ahead)."""
-    r, u, a, _ = world.truth(i)
+def truth_columns(world: World, i: int = 1, rel: tuple | None = None) -> dict:
+    """The plant's columns of wingman i's time series at its cycle start ("leader" = the agent ahead).
+
+    ``rel``: ``world.truth(i)`` if the caller has just taken it.
+    """
+    r, u, a, _ = world.truth(i) if rel is None else rel
     L, W = world.agents[i - 1], world.agents[i]
     return {"r_true": r, "u_true": u, "a_true": a, "maneuver": world.autopilot.maneuver, "leader_x": L.x,
             "leader_y": L.y, "wingman_x": W.x, "wingman_y": W.y, "wingman_v": W.v}
@@ -191,19 +194,25 @@ class SensedPorts:
     def __init__(self) -> None:
         self.s: Sensed | None = None
         self._radio = b""
+        self._echo = self._enc = self._heading = self._pos = None
         self.duty = (0.0, 0.0)
         self.sent: list[bytes] = []
 
     def load(self, s: Sensed) -> None:
         """Make ``s`` the readings of the next cycle."""
-        self.s, self._radio = s, s.radio
+        self.s = s
+        self.load_values(s.echo, s.radio, s.encoders, s.heading, s.position)
+
+    def load_values(self, echo: Echo, radio: bytes, encoders: tuple, heading: float, position: tuple) -> None:
+        """:meth:`load` without a :class:`Sensed` (the in-process pair's loop: one object less per cycle)."""
+        self._echo, self._radio, self._enc, self._heading, self._pos = echo, radio, encoders, heading, position
         self.sent = []
 
     def broadcast(self, payload: bytes) -> None:
         self.sent.append(payload)
 
     def ping(self) -> Echo:  # RangeSensor
-        return self.s.echo
+        return self._echo
 
     def read(self) -> bytes:  # RadioPort
         data, self._radio = self._radio, b""
@@ -213,13 +222,13 @@ class SensedPorts:
         self.duty = (left, right)
 
     def encoders(self) -> tuple[float, float]:
-        return self.s.encoders
+        return self._enc
 
     def heading(self) -> float:  # Navigation
-        return self.s.heading
+        return self._heading
 
     def position(self) -> tuple[float, float]:
-        return self.s.position
+        return self._pos
 
     @staticmethod
     def perf() -> float:  # Clock: the host's, for the compute-time column only
@@ -325,16 +334,19 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
     PING, ACT = 1, 0  # at the same instant a cycle that ends goes before one that starts
     future: dict[int, list] = {0: [(phases[i - 1], PING, i, None) for i in range(1, N + 1)]}
 
-    def at(period: int, offset: float, item: tuple) -> None:
-        """Schedule ``item`` at ``offset`` s into ``period`` (normalized into [0, T))."""
-        while offset >= T:
-            period, offset = period + 1, offset - T
-        if period == k:
-            heapq.heappush(queue, (offset,) + item)
-        else:
-            future.setdefault(period, []).append((offset,) + item)
+    def chain_loop() -> None:
+        """The event loop of any number of wingmen: a heap of pings and echo-wait ends per period."""
+        nonlocal k, queue
 
-    try:
+        def at(period: int, offset: float, item: tuple) -> None:
+            """Schedule ``item`` at ``offset`` s into ``period`` (normalized into [0, T))."""
+            while offset >= T:
+                period, offset = period + 1, offset - T
+            if period == k:
+                heapq.heappush(queue, (offset,) + item)
+            else:
+                future.setdefault(period, []).append((offset,) + item)
+
         for k in range(n + 1):  # period n only finishes echo waits that ran past the last period
             queue = future.pop(k, [])
             if k == n:
@@ -350,9 +362,10 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
                     off = o
                 if kind == PING:
                     kk = done[i - 1]
-                    row = truth_columns(world, i)
+                    rel = world.truth(i)
+                    row = truth_columns(world, i, rel)
                     t_ping = world.t
-                    echo = world.ping(i)
+                    echo = world.ping(i, rel)
                     tof = world.echo_times[i]
                     at(k, o + tof, (ACT, i, (kk, t_ping, echo, tof, row, k, o)))
                     continue
@@ -382,6 +395,13 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
             world.t = (k + 1) * T
             if progress is not None and k % 100 == 0:
                 progress(k)
+
+    k, queue = 0, []
+    try:
+        if N == 1:  # the pair: the same events without the heap (:func:`_run_pair`)
+            _run_pair(world, backends[0], n, T, phases[0], cols[0], events[0], done, progress)
+        else:
+            chain_loop()
     except BackendStopped as exc:
         d = min(done)
         outcome, message = exc.outcome, f"cycle {d} (t = {d * T:.1f} s): {exc.message}"
@@ -406,3 +426,101 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
     return RunRecord(scn, seed, first.filter_name, guard_enabled, first.data, first.events, first.stats,
                      complete=outcome == "complete", backend=backends[0].name, outcome=outcome, message=message,
                      chain=chain if N > 1 else [])
+
+
+def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict, events: list, done: list,
+              progress) -> None:
+    """:func:`run_loop`'s event loop for one wingman, without the heap.
+
+    One wingman has one pending event at a time (its ping, then the end of its
+    echo wait, then its next ping), so the general loop's queue reduces to
+    that event; every advance, offset and clock snap is computed as there, in
+    the same order and with the same operations (tests/test_speed_golden.py
+    holds the results to the bytes recorded with the general loop). The
+    in-process firmware is called without the :class:`Sensed` and
+    :class:`Actuation` objects (its ports are loaded directly); other
+    backends get and give them as always. The columns are written at the end,
+    from one row per cycle.
+    """
+    PING, ACT = 1, 0
+    inproc = type(backend) is InProcessBackend
+    if inproc:
+        fw, ports = backend.fw, backend.ports
+        load, fw_cycle, take_delay = ports.load_values, fw.cycle, fw.take_delay
+    rows: list[dict] = []
+    advance, truth, ping, uart, enc, head, pos = (world.advance, world.truth, world.ping, world.uart_bytes,
+                                                  world.encoders, world.heading, world.position)
+    set_duty = world.set_duty
+    # the pending event: (period, offset s into it, kind, state)
+    p_k, p_o, p_kind, p_st = 0, phase, PING, None
+    while p_o >= T:
+        p_k, p_o = p_k + 1, p_o - T
+    try:
+        for k in range(n + 1):  # period n only finishes an echo wait that ran past the last period
+            if k == n and not (p_kind == ACT and p_k == k):
+                break
+            off = 0.0
+            while p_kind is not None and p_k == k:
+                o = p_o
+                if o > off:
+                    advance(o - off)
+                    off = o
+                if p_kind == PING:
+                    kk = done[0]
+                    rel = truth(1)
+                    row = truth_columns(world, 1, rel)
+                    t_ping = world.t
+                    echo = ping(1, rel)
+                    tof = world.echo_times[1]
+                    p_st = (kk, t_ping, echo, tof, row, k, o)
+                    p_k, p_o, p_kind = k, o + tof, ACT
+                    while p_o >= T:
+                        p_k, p_o = p_k + 1, p_o - T
+                    continue
+                kk, t_ping, echo, tof, row, k_ping, o_ping = p_st
+                if inproc:
+                    load(echo, uart(world.t, 1), enc(1), head(1), pos(1))
+                    log = fw_cycle()
+                    d_l, d_r = ports.duty
+                    set_duty(d_l, d_r, 1)
+                    for payload in ports.sent:
+                        world.broadcast(1, payload)
+                    row.update(log_columns(log))
+                    event, delay = log.event, take_delay()
+                else:
+                    s = Sensed(kk, t_ping, echo, tof, uart(world.t, 1), enc(1), head(1), pos(1))
+                    act = backend.cycle(s)
+                    set_duty(act.duty_left, act.duty_right, 1)
+                    for payload in act.radio_tx:
+                        world.broadcast(1, payload)
+                    row.update(act.columns)
+                    event, delay = act.event, act.delay_next
+                rows.append(row)
+                if event is not None:
+                    events.append(event)
+                done[0] = kk + 1
+                if kk + 1 < n:  # its next cycle: one period after this one started, or later if it asked
+                    p_k, p_o, p_kind = k_ping, o_ping + T + delay, PING
+                    while p_o >= T:
+                        p_k, p_o = p_k + 1, p_o - T
+                else:
+                    p_kind = None
+            if k == n:
+                break
+            if T > off:
+                advance(T - off)
+            world.t = (k + 1) * T  # the period ends at (k+1) T exactly (see run_loop)
+            if progress is not None and k % 100 == 0:
+                progress(k)
+    finally:
+        _fill_columns(cols, rows)
+
+
+def _fill_columns(cols: dict, rows: list[dict]) -> None:
+    """Write per-cycle rows into the NaN-filled column arrays (a key a row lacks stays NaN)."""
+    m = len(rows)
+    if not m:
+        return
+    for key, arr in cols.items():
+        vals = [r.get(key, math.nan) for r in rows]
+        arr[:m] = vals

@@ -23,6 +23,37 @@ from ..types import Echo, LeaderState
 
 __all__ = ["World", "relative_truth"]
 
+_NAV_BLOCK = 1024  # standard normals fetched at once per navigation generator
+
+
+class _Normals:
+    """A generator's standard normals in call order, fetched in blocks.
+
+    Generator.standard_normal(n) yields the same numbers as n calls of
+    standard_normal(), so taking them from a block leaves every draw as it
+    was; the encoder, heading and position noise of a wingman share one
+    generator and take from one stream, in the order they are read.
+    """
+
+    __slots__ = ("rng", "buf")
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng, self.buf = rng, []
+
+    def take(self, n: int) -> list[float]:
+        buf = self.buf
+        if len(buf) < n:
+            fresh = self.rng.standard_normal(_NAV_BLOCK).tolist()
+            fresh.reverse()
+            buf[:0] = fresh  # the remaining draws (at the end) come first
+        return [buf.pop() for _ in range(n)]
+
+    def one(self) -> float:
+        if not self.buf:
+            self.buf = self.rng.standard_normal(_NAV_BLOCK).tolist()
+            self.buf.reverse()
+        return self.buf.pop()
+
 
 def relative_truth(leader: DiffDriveRobot, wingman: DiffDriveRobot) -> tuple[float, float, float, float]:
     """Analytic r, u = dr/dt, a = du/dt and off-axis angle from both robots' states.
@@ -91,8 +122,11 @@ class World:
         self.leader_radio = LeaderRadio(self.channel, rng_tx)
         self.motor = L298N(scn.motor)
         self._rng_nav = nav_rngs
+        self._nav = [_Normals(r) for r in nav_rngs]
         self._rng_enc = rng_enc
         self._enc_std = scn.robot.encoder_noise_std
+        self._heading_std = scn.robot.heading_noise_std
+        self._pos_std = scn.robot.position_noise_std
         phase_rng = extra[-1] if N > 1 else None
         spread = scn.formation.phase_spread * scn.period
         # s, each wingman's cycle start after the leader's clock tick; wingman 1 keeps the pair's 0
@@ -126,17 +160,19 @@ class World:
         self._sync(i - 1, i)
         return relative_truth(self.agents[i - 1], self.agents[i])
 
-    def ping(self, i: int = 1) -> Echo:
+    def ping(self, i: int = 1, rel: tuple[float, float, float, float] | None = None) -> Echo:
         """Trigger wingman i's ultrasonic sensor now; the echo reflects at t + tof/2.
 
         With ``formation.crosstalk``, the predecessor's own ping, echoed by
         the agent ahead of it, reaches this ranger too (its path is the
         predecessor's range plus this wingman's distance to that agent): when
         it arrives inside this echo window before the true echo, the timer
-        stops on it (an early, wrong echo).
+        stops on it (an early, wrong echo). ``rel`` is :meth:`truth` ``(i)``
+        if the caller has just taken it (the same state: it is not computed
+        twice).
         """
         self._sync(i - 1, i)
-        r, u, _, off = relative_truth(self.agents[i - 1], self.agents[i])
+        r, u, _, off = relative_truth(self.agents[i - 1], self.agents[i]) if rel is None else rel
         sensor = self.sensors[i - 1]
         c = sensor.speed_of_sound
         r_bounce = r + u * r / c  # r + u * tof/2, tof = 2r/c
@@ -171,24 +207,31 @@ class World:
         """Bytes wingman i's XBee has put on its UART by time t."""
         return self.channel.receive(t, i)
 
+    # the noise is drawn as before (two normals, one, two: in read order from the wingman's own generator) and
+    # combined with the same IEEE operations as before (normal * std, then truth + noise); the readings are now
+    # Python floats where they were numpy float64 scalars (an array of normals times the std): the same values,
+    # but every firmware operation on a numpy scalar cost several times a float's (a third of the firmware's
+    # time in a run), and a HIL firmware always got plain floats from its decoded messages
     def encoders(self, i: int = 1) -> tuple[float, float]:
         """Measured left/right wheel speeds of wingman i, m/s."""
-        n = self._rng_nav[i - 1].standard_normal(2) * self._enc_std
+        n0, n1 = self._nav[i - 1].take(2)
+        std = self._enc_std
         self._sync(i)
         w = self.agents[i]
-        return w.vl + n[0], w.vr + n[1]
+        return w.vl + n0 * std, w.vr + n1 * std
 
     def heading(self, i: int = 1) -> float:
         """Wingman i's heading sensor, rad."""
         self._sync(i)
-        return self.agents[i].theta + self._rng_nav[i - 1].standard_normal() * self.scn.robot.heading_noise_std
+        return self.agents[i].theta + self._nav[i - 1].one() * self._heading_std
 
     def position(self, i: int = 1) -> tuple[float, float]:
         """Wingman i's own localization (GNSS-like), m."""
-        n = self._rng_nav[i - 1].standard_normal(2) * self.scn.robot.position_noise_std
+        n0, n1 = self._nav[i - 1].take(2)
+        std = self._pos_std
         self._sync(i)
         w = self.agents[i]
-        return w.x + n[0], w.y + n[1]
+        return w.x + n0 * std, w.y + n1 * std
 
     # -- inputs from the wingmen ------------------------------------------
     def set_duty(self, duty_left: float, duty_right: float, i: int = 1) -> None:

@@ -1,0 +1,219 @@
+"""Run and campaign throughput of this checkout against commit ac86e71, side by side in one run.
+
+Run: nice -n 10 python benchmarks/speedup.py [--runs 6] [--rounds 3] [--campaign-seeds 60] [--workers 2]
+                                             [--ref ac86e71] [--no-golden]
+
+The reference commit is checked out into a temporary git worktree and imported
+from its own src/ (PYTHONPATH; the same interpreter and installed packages as
+this checkout). Every measurement is a fresh child process, and the two
+versions take turns (ref, new, new, ref, ...), so a load change on a shared
+machine hits both alike. Workloads:
+
+* run: ``--runs`` full runs of ``paper`` (120 s simulated, guarded and
+  unguarded alternately), each ``run_closed_loop`` + ``summarize`` in
+  process, what ``wingguard run`` does before it writes files; timed after
+  the imports;
+* cli: one ``wingguard run paper --no-plots`` as a process, start-up and
+  imports included;
+* campaign: ``run_campaign`` of ``paper`` over ``--campaign-seeds`` seeds
+  guarded and unguarded on a local Dask cluster of ``--workers`` workers;
+  throughput = runs / the campaign's ``exec_s`` (first submission to last
+  result; cluster start-up is printed apart).
+
+Then (unless ``--no-golden``) all 80 runs of tests/golden/speed_summaries.json
+are re-run on this checkout and compared byte for byte
+(benchmarks/record_golden.py --check). Prints the machine, its load before
+and after, the medians and the ratios; target >= 3x for run and campaign.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+TARGET = 3.0
+
+RUN_CHILD = r"""
+import json, sys, time
+from wingguard.config import load_scenario
+from wingguard.sim.runner import run_closed_loop
+from wingguard.sim.summary import summarize
+seeds = json.loads(sys.argv[1])
+scn = load_scenario("paper")
+run_closed_loop(scn, 0, duration=2.0)  # warm caches (scenario, filter tables)
+t0 = time.perf_counter()
+for i, seed in enumerate(seeds):
+    summarize(run_closed_loop(scn, seed, guard_enabled=i % 2 == 0))
+print(json.dumps({"s": time.perf_counter() - t0, "n": len(seeds)}))
+"""
+
+CLI_CHILD = r"""
+import sys
+from wingguard.cli import main
+sys.exit(main(["run", "paper", "--seed", sys.argv[1], "--no-plots", "--out", sys.argv[2]]))
+"""
+
+CAMPAIGN_CHILD = r"""
+import json, sys
+from pathlib import Path
+from wingguard.campaign.runner import run_campaign
+from wingguard.config import load_scenario
+seeds, workers, out = int(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3])
+scn = load_scenario("paper")
+s = run_campaign(scn, seeds, [scn.filter.name], [], out, workers=workers, progress=False)
+print(json.dumps({"exec_s": s["exec_s"], "elapsed_s": s["elapsed_s"], "n": s["runs_executed"],
+                  "n_errors": s["n_errors"]}))
+"""
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()} {platform.release()}"
+
+
+def load() -> str:
+    a, b, c = os.getloadavg()
+    return f"load average {a:.2f} {b:.2f} {c:.2f}"
+
+
+def child(src: Path, code: str, *args: str, timeout: float = 3600.0) -> tuple[dict | None, float]:
+    """Run ``code`` in a fresh interpreter importing wingguard from ``src``; (its JSON line, wall s)."""
+    env = dict(os.environ, PYTHONPATH=str(src), PYTHONHASHSEED="0")
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True, text=True,
+                       timeout=timeout, cwd=tempfile.gettempdir())
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise RuntimeError(f"child for {src} failed ({p.returncode}):\n{p.stderr[-2000:]}")
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+    return (json.loads(lines[-1]) if lines else None), wall
+
+
+def check_import(src: Path) -> None:
+    out = subprocess.run([sys.executable, "-c", "import wingguard, sys; print(wingguard.__file__)"],
+                         env=dict(os.environ, PYTHONPATH=str(src)), capture_output=True, text=True, check=True,
+                         cwd=tempfile.gettempdir())
+    got = Path(out.stdout.strip()).resolve()
+    if not str(got).startswith(str(src.resolve())):
+        raise RuntimeError(f"PYTHONPATH={src} imports wingguard from {got}, not from that checkout")
+
+
+def interleaved(rounds: int, sides: dict, measure) -> dict[str, list]:
+    """``measure(name, src, i)`` for each side, alternating which goes first."""
+    res = {name: [] for name in sides}
+    names = list(sides)
+    for i in range(rounds):
+        for name in (names if i % 2 == 0 else names[::-1]):
+            res[name].append(measure(name, sides[name], i))
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ref", default="ac86e71", help="reference commit (default ac86e71)")
+    ap.add_argument("--runs", type=int, default=6, help="runs per run-workload process (default 6)")
+    ap.add_argument("--rounds", type=int, default=3, help="measurements per side and workload (default 3)")
+    ap.add_argument("--campaign-seeds", type=int, default=60, help="seeds per campaign, x2 runs (default 60)")
+    ap.add_argument("--campaign-rounds", type=int, default=2, help="campaigns per side (default 2)")
+    ap.add_argument("--workers", type=int, default=2, help="Dask workers of the campaign (default 2)")
+    ap.add_argument("--no-golden", action="store_true", help="skip the byte-for-byte golden check")
+    args = ap.parse_args(argv)
+    for flag in ("runs", "rounds", "campaign_seeds", "campaign_rounds", "workers"):
+        if getattr(args, flag) < 1:
+            print(f"--{flag.replace('_', '-')} {getattr(args, flag)}: expected an integer >= 1", file=sys.stderr)
+            return 2
+    try:
+        ref_sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", f"{args.ref}^{{commit}}"],
+                                 capture_output=True, text=True, check=True).stdout.strip()
+    except subprocess.CalledProcessError:
+        print(f"--ref {args.ref}: not a commit of {ROOT}", file=sys.stderr)
+        return 2
+    head = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"], capture_output=True,
+                          text=True).stdout.strip()
+    tmp = Path(tempfile.mkdtemp(prefix="wingguard-speedup-"))
+    wt = tmp / "ref"
+    try:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), ref_sha], check=True,
+                       capture_output=True)
+        sides = {"ref": wt / "src", "new": ROOT / "src"}
+        for src in sides.values():
+            check_import(src)
+        print(f"machine: {machine()}")
+        print(f"ref = {args.ref} ({ref_sha[:10]}, temporary worktree), new = {head} ({ROOT})")
+        print(f"start: {load()}\n", flush=True)
+
+        def run_measure(name, src, i):
+            seeds = list(range(100 + i * args.runs, 100 + (i + 1) * args.runs))
+            r, _ = child(src, RUN_CHILD, json.dumps(seeds))
+            print(f"  run      {name}: {r['n']} runs in {r['s']:.2f} s", flush=True)
+            return r
+
+        def cli_measure(name, src, i):
+            _, wall = child(src, CLI_CHILD, str(i), str(tmp / f"cli-{name}-{i}"))
+            print(f"  cli      {name}: wingguard run paper --no-plots in {wall:.2f} s", flush=True)
+            return wall
+
+        def campaign_measure(name, src, i):
+            r, wall = child(src, CAMPAIGN_CHILD, str(args.campaign_seeds), str(args.workers),
+                            str(tmp / f"camp-{name}-{i}"))
+            print(f"  campaign {name}: {r['n']} runs in {r['exec_s']:.1f} s exec ({r['elapsed_s']:.1f} s with "
+                  f"statistics, {wall:.1f} s process), {r['n_errors']} errors", flush=True)
+            return r
+
+        print("run workload (in process, 120 s of paper per run):")
+        runs = interleaved(args.rounds, sides, run_measure)
+        print("cli workload (one process each):")
+        clis = interleaved(args.rounds, sides, cli_measure)
+        print(f"campaign workload ({args.campaign_seeds} seeds x guard on/off, {args.workers} workers):")
+        camps = interleaved(args.campaign_rounds, sides, campaign_measure)
+        print(f"\nend: {load()}\n")
+
+        run_rate = {k: statistics.median(r["n"] / r["s"] for r in v) for k, v in runs.items()}
+        cli_wall = {k: statistics.median(v) for k, v in clis.items()}
+        camp_rate = {k: statistics.median(r["n"] / r["exec_s"] for r in v) for k, v in camps.items()}
+        ratios = {"run": run_rate["new"] / run_rate["ref"], "cli": cli_wall["ref"] / cli_wall["new"],
+                  "campaign": camp_rate["new"] / camp_rate["ref"]}
+        print(f"{'':34s}{'ref':>10s}{'new':>10s}{'ratio':>9s}")
+        print(f"{'run throughput, runs/s':34s}{run_rate['ref']:10.2f}{run_rate['new']:10.2f}{ratios['run']:8.2f}x")
+        print(f"{'wingguard run --no-plots, s':34s}{cli_wall['ref']:10.2f}{cli_wall['new']:10.2f}"
+              f"{ratios['cli']:8.2f}x")
+        print(f"{'campaign throughput, runs/s':34s}{camp_rate['ref']:10.2f}{camp_rate['new']:10.2f}"
+              f"{ratios['campaign']:8.2f}x")
+        per_run = args.workers / camp_rate["new"]
+        print(f"a 6,000-run campaign at the new rate: {6000 / camp_rate['new'] / 60:.1f} min on {args.workers} "
+              f"workers ({per_run * 1e3:.0f} ms per run per worker)")
+        for key in ("run", "campaign"):
+            print(f"{key} >= {TARGET:g}x: {'met' if ratios[key] >= TARGET else 'NOT met'} ({ratios[key]:.2f}x)")
+        if not args.no_golden:
+            print("\ngolden (benchmarks/record_golden.py --check, this checkout):", flush=True)
+            rc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "record_golden.py"), "--check"],
+                                env=dict(os.environ, PYTHONPATH=str(ROOT / "src"))).returncode
+            if rc != 0:
+                print("golden: NOT identical")
+                return 1
+        return 0
+    finally:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(wt)], capture_output=True)
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
