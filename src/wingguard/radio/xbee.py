@@ -203,26 +203,24 @@ def digi_receive_packet_frame(payload: bytes, source64: int = LEADER_ADDR64, esc
     return bytes(packet.output(escaped=escaped))
 
 
-# escape pairs, 0x7D 0x5D last: its output 0x7D must not be read again
-_PAIRS = ((b"\x7d\x31", b"\x11"), (b"\x7d\x33", b"\x13"), (b"\x7d\x5e", b"\x7e"), (b"\x7d\x5d", b"\x7d"))
-
-
 def unescape(data: bytes) -> bytes:
-    """Undo API mode 2 escaping (digi-xbee's rule: 0x7D, b -> b ^ 0x20).
+    """Undo API mode 2 escaping with digi-xbee's rule: 0x7D, b -> b ^ 0x20.
 
-    Well-formed escapes (0x7D before 0x5D, 0x5E, 0x31, 0x33) take a fast
-    path of ``bytes.replace``; anything else goes through digi-xbee's
-    ``XBeeAPIPacket.unescape_data``, so the result is always digi's.
+    Exactly digi-xbee's ``XBeeAPIPacket.unescape_data`` on any input (an
+    0x7D is dropped and the byte after it XOR-ed, a run of 0x7D counts as
+    one, a trailing one vanishes), computed on the pieces between the 0x7D
+    bytes instead of byte by byte (tests/test_fast_paths.py compares the two
+    on arbitrary bytes).
     """
-    n_esc = data.count(ESCAPE)
-    if not n_esc:
-        return bytes(data)
-    if sum(data.count(pair) for pair, _ in _PAIRS) == n_esc:
-        out = bytes(data)
-        for pair, byte in _PAIRS:
-            out = out.replace(pair, byte)
-        return out
-    return bytes(XBeeAPIPacket.unescape_data(data))
+    parts = bytes(data).split(b"\x7d")
+    if len(parts) == 1:
+        return parts[0]
+    out = [parts[0]]
+    for part in parts[1:]:
+        if part:
+            out.append(bytes((part[0] ^ 0x20,)))
+            out.append(part[1:])
+    return b"".join(out)
 
 
 def parse_frame(frame: bytes) -> XBeeAPIPacket:

@@ -44,6 +44,9 @@ TIMESERIES_COLUMNS = (
     "leader_x", "leader_y", "wingman_x", "wingman_y", "wingman_v",
 )
 
+# one wingman runs through _run_pair (the same events without the heap); False: through the general loop
+PAIR_FAST_PATH = True
+
 # the firmware's counters every backend reports, in summary.json's order
 COUNTER_KEYS = ("deadline_overruns", "radio_frames_lost", "radio_frames_corrupt", "radio_frames_received",
                 "radio_frames_refused", "gated_outliers")
@@ -398,7 +401,7 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
 
     k, queue = 0, []
     try:
-        if N == 1:  # the pair: the same events without the heap (:func:`_run_pair`)
+        if N == 1 and PAIR_FAST_PATH:  # the pair: the same events without the heap (:func:`_run_pair`)
             _run_pair(world, backends[0], n, T, phases[0], cols[0], events[0], done, progress)
         else:
             chain_loop()

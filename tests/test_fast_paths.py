@@ -1,0 +1,251 @@
+"""The speed paths compute exactly what their references compute: byte for byte, bit for bit.
+
+References: digi-xbee's packet classes for every XBee frame this system writes or parses (API 1 and
+API 2), the straightforward per-sub-step robot model, SharedChannel for the one-link RadioChannel, direct
+numpy draws for the navigation noise, and the general (heap) event loop for the pair's loop.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from digi.xbee.models.mode import OperatingMode
+from digi.xbee.packets.base import XBeeAPIPacket
+from digi.xbee.packets.factory import build_frame
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from wingguard.config import load_scenario
+from wingguard.plant.robot import DiffDriveRobot
+from wingguard.radio import xbee
+from wingguard.radio.channel import RadioChannel, SharedChannel
+from wingguard.radio.payload import payload_ok
+from wingguard.sim import loop
+from wingguard.sim.runner import run_closed_loop
+from wingguard.sim.world import World
+
+payloads = st.binary(min_size=0, max_size=120)
+special_heavy = st.lists(st.sampled_from([0x7E, 0x7D, 0x11, 0x13, 0x00, 0xFF, 0x20, 0x5D]), max_size=60).map(bytes)
+any_payload = st.one_of(payloads, special_heavy)
+addr64 = st.one_of(st.integers(0, 2**64 - 1), st.sampled_from([xbee.LEADER_ADDR64 + i for i in range(17)]))
+
+
+# -- XBee frames: the bytes digi-xbee outputs ---------------------------------------------------------
+
+@settings(max_examples=400, deadline=None)
+@given(payload=any_payload, seq=st.integers(0, 2**20), escaped=st.booleans())
+def test_transmit_request_bytes_are_digis(payload, seq, escaped):
+    fast = xbee.transmit_request_frame(payload, seq, escaped=escaped)
+    assert fast == xbee.digi_transmit_request_frame(payload, seq, escaped=escaped)
+    # and digi-xbee parses it back to the same frame
+    pkt = build_frame(bytearray(xbee.unescape(fast) if escaped else fast),
+                      OperatingMode.ESCAPED_API_MODE if escaped else OperatingMode.API_MODE)
+    assert bytes(pkt.rf_data or b"") == payload and pkt.frame_id == xbee.frame_id_for(seq)
+
+
+@settings(max_examples=400, deadline=None)
+@given(payload=any_payload, source=addr64, escaped=st.booleans())
+def test_receive_packet_bytes_are_digis(payload, source, escaped):
+    fast = xbee.receive_packet_frame(payload, source, escaped=escaped)
+    assert fast == xbee.digi_receive_packet_frame(payload, source, escaped=escaped)
+
+
+def test_the_frames_the_project_sends_are_digis():
+    """The simulated radio's own frames: leader payloads (v2, 29 bytes) of 300 broadcasts, as sent and received."""
+    from wingguard.radio.link import LeaderRadio
+    from wingguard.radio.payload import encode_payload
+    from wingguard.types import LeaderState
+
+    scn = load_scenario("paper")
+    ch = RadioChannel(scn.radio.model_copy(update={"loss_good": 0.0, "p_good_to_bad": 0.0, "corrupt_prob": 0.0}),
+                      np.random.default_rng(0))
+    radio = LeaderRadio(ch, np.random.default_rng(1))
+    for k in range(300):
+        sent = radio.step(0.1 * k, LeaderState(0.1 * k, 30.0 + 0.2 * k, -1.0 + 0.01 * k, 0.05 * k, 2.0, -0.5,
+                                               k % 7, 0))
+        payload = encode_payload(sent)
+        assert ch.last_tx_frame == xbee.digi_transmit_request_frame(payload, k)
+        assert ch.receive(0.1 * k + 0.09) == xbee.digi_receive_packet_frame(payload)
+
+
+@settings(max_examples=600, deadline=None)
+@given(data=st.one_of(st.binary(max_size=200),
+                      st.lists(st.sampled_from([0x7D, 0x7E, 0x5D, 0x5E, 0x31, 0x33, 0x11, 0x13, 0x00]),
+                               max_size=40).map(bytes)))
+def test_unescape_is_digis_on_any_bytes(data):
+    assert xbee.unescape(data) == bytes(XBeeAPIPacket.unescape_data(bytearray(data)))
+
+
+class _DigiReader(xbee.FrameReader):
+    """The frame reader as it was: each Receive Packet's RF data through digi-xbee's parser."""
+
+    _rf_data = staticmethod(xbee.digi_rf_data)
+
+
+def _counters(r: xbee.FrameReader) -> tuple:
+    return (r.frames_ok, r.other_frames, r.foreign_frames, r.checksum_errors, r.rf_check_errors, r.malformed,
+            r.bytes_in, r.bytes_discarded)
+
+
+@st.composite
+def uart_streams(draw):
+    """Frames the project's radio puts on a UART (some from other sources, some corrupted), garbage, chunks."""
+    pieces = []
+    for _ in range(draw(st.integers(1, 8))):
+        kind = draw(st.sampled_from(["rx", "rx", "foreign", "tx", "garbage", "short"]))
+        payload = draw(any_payload)
+        if kind == "rx":
+            f = xbee.digi_receive_packet_frame(payload, xbee.LEADER_ADDR64)
+        elif kind == "foreign":
+            f = xbee.digi_receive_packet_frame(payload, draw(addr64))
+        elif kind == "tx":
+            f = xbee.digi_transmit_request_frame(payload, draw(st.integers(0, 300)))
+        elif kind == "short":  # a Receive Packet whose length field is below its header's
+            n = draw(st.integers(1, 11))
+            body = bytes([0x90]) + draw(st.binary(min_size=n - 1, max_size=n - 1))
+            f = b"\x7e" + xbee._escape(bytes((0, n)) + body + bytes((0xFF - (sum(body) & 0xFF),)))
+        else:
+            f = draw(st.binary(max_size=30))
+        if f and draw(st.booleans()) and kind != "garbage":  # corrupt one byte
+            i = draw(st.integers(0, len(f) - 1))
+            f = f[:i] + bytes((f[i] ^ draw(st.integers(1, 255)),)) + f[i + 1:]
+        pieces.append(f)
+    stream = b"".join(pieces)
+    cuts = sorted(draw(st.lists(st.integers(0, len(stream)), max_size=6)))
+    return [stream[a:b] for a, b in zip([0] + cuts, cuts + [len(stream)])]
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(chunks=uart_streams(), check=st.booleans(), source=st.booleans())
+def test_frame_reader_takes_what_digi_parses(chunks, check, source):
+    kw = {"source64": xbee.LEADER_ADDR64 if source else None, "rf_check": payload_ok if check else None}
+    fast, ref = xbee.FrameReader(**kw), _DigiReader(**kw)
+    for c in chunks:
+        assert fast.feed(c) == ref.feed(c)
+        assert _counters(fast) == _counters(ref)
+
+
+# -- the robot: the straightforward sub-step form, bit for bit ---------------------------------------
+
+class _ReferenceRobot(DiffDriveRobot):
+    """The robot model as written before the speed work: v, omega and the clipped lag anew each sub-step."""
+
+    def _wheel_accel(self, cmd, v):
+        a = (cmd - v) / self.tau
+        am = self.a_max
+        return am if a > am else (-am if a < -am else a)
+
+    def accel(self):
+        al = self._wheel_accel(self.cmd_l, self.vl)
+        ar = self._wheel_accel(self.cmd_r, self.vr)
+        return 0.5 * (al + ar), (ar - al) / self.b
+
+    def kinematics(self):
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        v, w = self.v, self.omega
+        vdot, _ = self.accel()
+        return v * c, v * s, vdot * c - v * w * s, vdot * s + v * w * c
+
+    def advance(self, dt, substeps=4):
+        h = dt / substeps
+        for _ in range(substeps):
+            al = self._wheel_accel(self.cmd_l, self.vl)
+            ar = self._wheel_accel(self.cmd_r, self.vr)
+            v0, w0 = self.v, self.omega
+            self.vl += al * h
+            self.vr += ar * h
+            v1, w1 = self.v, self.omega
+            vm, wm = 0.5 * (v0 + v1), 0.5 * (w0 + w1)
+            th = self.theta + 0.5 * wm * h
+            self.x += vm * math.cos(th) * h
+            self.y += vm * math.sin(th) * h
+            self.theta += wm * h
+            self.odometer += abs(vm) * h
+
+
+speeds = st.floats(-3.5, 3.5, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(v0=speeds, steps=st.lists(st.tuples(speeds, speeds, st.floats(1e-4, 0.2), st.integers(1, 6)),
+                                 min_size=1, max_size=12),
+       theta=st.floats(-7.0, 7.0))
+def test_robot_advance_and_kinematics_are_the_reference_bit_for_bit(v0, steps, theta):
+    cfg = load_scenario("paper").robot
+    fast, ref = DiffDriveRobot(cfg, 1.0, 2.0, theta, v0), _ReferenceRobot(cfg, 1.0, 2.0, theta, v0)
+    for cl, cr, dt, n in steps:
+        fast.command(cl, cr)
+        ref.command(cl, cr)
+        assert fast.kinematics() == ref.kinematics()
+        fast.advance(dt, n)
+        ref.advance(dt, n)
+        assert (fast.x, fast.y, fast.theta, fast.vl, fast.vr, fast.odometer) == \
+            (ref.x, ref.y, ref.theta, ref.vl, ref.vr, ref.odometer)
+
+
+# -- the one-link channel: SharedChannel's frames, draws and counters --------------------------------
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), loss=st.floats(0.0, 0.9), corrupt=st.floats(0.0, 0.5),
+       outage=st.booleans(), gaps=st.lists(st.floats(0.0, 0.3), min_size=1, max_size=40),
+       payload=st.binary(min_size=0, max_size=60))
+def test_radio_channel_is_shared_channel_with_one_link(seed, loss, corrupt, outage, gaps, payload):
+    cfg = load_scenario("paper").radio.model_copy(update={
+        "loss_good": loss, "corrupt_prob": corrupt, "outages": [(0.5, 0.7)] if outage else []})
+    fast = RadioChannel(cfg, np.random.default_rng(seed))
+    ref = SharedChannel(cfg, {(0, 1): np.random.default_rng(seed)}, [xbee.LEADER_ADDR64, 0])
+    t = 0.0
+    for g in gaps:
+        t += g
+        fast.send(t, payload)
+        ref.send(t, payload, 0)
+        t_read = t + g / 2
+        assert fast.receive(t_read) == ref.receive(t_read, 1)
+        assert fast.last_tx_frame == ref.last_tx_frame
+        assert (fast.sent, fast.lost, fast.lost_outage, fast.corrupted, fast.delivered) == \
+            (ref.sent, ref.lost, ref.lost_outage, ref.corrupted, ref.delivered)
+        assert fast.bad_state == ref.links[0][0][1].bad
+        assert fast.last_latency == ref.last_latency or (math.isnan(fast.last_latency) and
+                                                        math.isnan(ref.last_latency))
+    assert fast.receive(t + 10.0) == ref.receive(t + 10.0, 1)
+
+
+# -- the world's navigation noise: the draws and sums of direct numpy calls -------------------------
+
+def test_navigation_readings_are_the_direct_draws():
+    scn = load_scenario("bench")
+    w = World(scn, 11)
+    rng = np.random.default_rng(11).spawn(3)[2]  # the world's encoder/navigation generator (third child)
+    r = scn.robot
+    for k in range(1500):  # past the 1024-draw blocks, reads in the loop's order and in others
+        order = ("enc", "head", "pos") if k % 3 else ("pos", "enc", "head")
+        for what in order:
+            robot = w.wingman
+            if what == "enc":
+                n = rng.standard_normal(2) * r.encoder_noise_std
+                assert w.encoders() == (robot.vl + n[0], robot.vr + n[1])
+            elif what == "head":
+                assert w.heading() == robot.theta + rng.standard_normal() * r.heading_noise_std
+            else:
+                n = rng.standard_normal(2) * r.position_noise_std
+                assert w.position() == (robot.x + n[0], robot.y + n[1])
+        w.set_duty(0.3 + 0.001 * (k % 50), 0.35)
+        w.advance(0.1)
+
+
+# -- the pair's loop: the general loop's record, bit for bit -----------------------------------------
+
+@pytest.mark.parametrize("scenario,seed,guard", [("paper", 4, True), ("bench", 8, False)])
+def test_pair_loop_is_the_general_loop(monkeypatch, scenario, seed, guard):
+    scn = load_scenario(scenario)
+    fast = run_closed_loop(scn, seed, guard_enabled=guard, duration=40.0)
+    monkeypatch.setattr(loop, "PAIR_FAST_PATH", False)
+    ref = run_closed_loop(scn, seed, guard_enabled=guard, duration=40.0)
+    for key in loop.TIMESERIES_COLUMNS:
+        if key != "compute_us":  # the host's clock
+            np.testing.assert_array_equal(fast.data[key], ref.data[key], err_msg=key)
+    assert [e.line() for e in fast.events] == [e.line() for e in ref.events]
+    assert {k: v for k, v in fast.stats.items() if k != "deadline_overruns"} == \
+        {k: v for k, v in ref.stats.items() if k != "deadline_overruns"}
