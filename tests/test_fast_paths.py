@@ -249,3 +249,53 @@ def test_pair_loop_is_the_general_loop(monkeypatch, scenario, seed, guard):
     assert [e.line() for e in fast.events] == [e.line() for e in ref.events]
     assert {k: v for k, v in fast.stats.items() if k != "deadline_overruns"} == \
         {k: v for k, v in ref.stats.items() if k != "deadline_overruns"}
+
+
+# -- the receiver's plausibility check: the loop over the fields it replaced -------------------------
+
+def _plausible_reference(s):
+    for v in (s.t, s.x, s.y, s.heading, s.speed, s.accel_cmd):
+        if v != v or v in (math.inf, -math.inf):
+            return False
+    if abs(s.speed) > 30.0 or abs(s.accel_cmd) > 30.0 or abs(s.heading) > 1e3:
+        return False
+    return abs(s.x) <= 1e5 and abs(s.y) <= 1e5 and s.maneuver <= 16
+
+
+wild = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, -0.0, 1e5, -1e5, 30.0]))
+
+
+@settings(max_examples=500, deadline=None)
+@given(f=st.tuples(wild, wild, wild, wild, wild, wild), maneuver=st.integers(0, 255))
+def test_plausible_is_the_field_loop(f, maneuver):
+    from wingguard.radio.link import plausible
+    from wingguard.types import LeaderState
+
+    s = LeaderState(*f, maneuver, 0)
+    assert plausible(s) == _plausible_reference(s)
+
+
+class _ReferenceWorld(World):
+    """World.advance as written before the speed work: the leader's state object through LeaderRadio.step."""
+
+    def advance(self, T):
+        self.autopilot.step(self.t, T)
+        if self.leader_radio.due(self.t):
+            self.leader_radio.step(self.t, self.leader_state())
+        for robot in (self.agents[:1] if self._lazy else self.agents):
+            robot.advance(T)
+        self.t += T
+
+
+@pytest.mark.parametrize("scenario", ["paper", "bench"])
+def test_the_world_broadcasts_what_leader_radio_step_sends(scenario):
+    scn = load_scenario(scenario)
+    fast, ref = World(scn, 3), _ReferenceWorld(scn, 3)
+    for k in range(1200):  # through the leader's brakes, stops and turns
+        for w in (fast, ref):
+            w.set_duty(0.4, 0.42)
+            w.advance(0.03)
+            w.advance(0.07)
+        assert fast.channel.last_tx_frame == ref.channel.last_tx_frame
+        assert fast.uart_bytes(fast.t) == ref.uart_bytes(ref.t)
+        assert (fast.t, fast.leader.x, fast.wingman.y) == (ref.t, ref.leader.x, ref.wingman.y)

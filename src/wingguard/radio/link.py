@@ -34,9 +34,10 @@ def plausible(state: LeaderState, last: LeaderState | None = None) -> bool:
 
     (Whether its time stamp fits the wingman's clock is the firmware's call.)
     """
-    for v in (state.t, state.x, state.y, state.heading, state.speed, state.accel_cmd):
-        if v != v or v in (math.inf, -math.inf):
-            return False
+    isfinite = math.isfinite  # not NaN, not +-inf
+    if not (isfinite(state.t) and isfinite(state.x) and isfinite(state.y) and isfinite(state.heading)
+            and isfinite(state.speed) and isfinite(state.accel_cmd)):
+        return False
     if abs(state.speed) > MAX_SPEED or abs(state.accel_cmd) > MAX_ACCEL or abs(state.heading) > 1e3:
         return False
     return abs(state.x) <= MAX_POSITION and abs(state.y) <= MAX_POSITION and state.maneuver <= 16
@@ -115,6 +116,19 @@ class WingmanRadio:
         return states
 
 
+class _Fields:
+    """A :class:`LeaderState`'s fields for :func:`encode_payload`, without the frozen dataclass's cost."""
+
+    __slots__ = ("t", "x", "y", "heading", "speed", "accel_cmd", "maneuver", "seq")
+
+    def __init__(self, t, x, y, heading, speed, accel_cmd, maneuver, seq) -> None:
+        self.t, self.x, self.y, self.heading, self.speed = t, x, y, heading, speed
+        self.accel_cmd, self.maneuver, self.seq = accel_cmd, maneuver, seq
+
+    def __repr__(self) -> str:
+        return "LeaderState(" + ", ".join(f"{k}={getattr(self, k)!r}" for k in self.__slots__) + ")"
+
+
 class LeaderRadio:
     """Leader side: broadcast the leader's state at the radio rate.
 
@@ -172,18 +186,27 @@ class LeaderRadio:
         """
         if not self.due(t):
             return None
+        return self.broadcast(t, state.t, state.x, state.y, state.heading, state.speed, state.accel_cmd,
+                              state.maneuver, state=True)
+
+    def broadcast(self, t: float, ts: float, x: float, y: float, heading: float, speed: float, accel_cmd: float,
+                  maneuver: int, state: bool = False) -> LeaderState | None:
+        """:meth:`step` once it is due, from the state's fields.
+
+        The world's loop calls it with ``state=False``: the payload is encoded
+        from a plain record of the same fields (no frozen dataclass to build),
+        and nothing is returned; ``state=True`` returns the sent
+        :class:`LeaderState`.
+        """
         self._next_tick = math.floor(t * self.rate + _RATE_EPS) + 1
         if self._noisy:
             if not self._noise:
                 self._noise = self._rng.standard_normal((256, 3)).tolist()
             nx, ny, nv = self._noise.pop()
             sp, sv = self.position_noise_std, self.speed_noise_std
-            sent = LeaderState(state.t, state.x + sp * nx, state.y + sp * ny, state.heading,
-                               state.speed + sv * nv, state.accel_cmd, state.maneuver, self.seq)
-        else:
-            sent = LeaderState(state.t, state.x, state.y, state.heading, state.speed, state.accel_cmd,
-                               state.maneuver, self.seq)
+            x, y, speed = x + sp * nx, y + sp * ny, speed + sv * nv
+        sent = (LeaderState if state else _Fields)(ts, x, y, heading, speed, accel_cmd, maneuver, self.seq)
         self.channel.send(t, encode_payload(sent))
         self.seq = (self.seq + 1) % SEQ_MODULUS
         self.sent += 1
-        return sent
+        return sent if state else None

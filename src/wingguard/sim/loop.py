@@ -177,6 +177,12 @@ def sense(world: World, k: int) -> Sensed:
     return Sensed(k, t, echo, tof, radio, enc, heading, pos)
 
 
+_TRUTH_KEYS = ("r_true", "u_true", "a_true", "maneuver", "leader_x", "leader_y", "wingman_x", "wingman_y",
+               "wingman_v")  # truth_columns' keys, in its order
+_LOG_KEYS = ("t", "z", "c", "zu", "r_hat", "u_hat", "a_hat", "var_r", "var_u", "var_a", "mode", "v_cmd",
+             "omega_cmd", "duty_left", "duty_right", "radio_age", "echo_time", "compute_us")  # log_columns' keys
+
+
 def log_columns(log) -> dict:
     """The firmware's columns of the time series from a :class:`~wingguard.firmware.wingman.CycleLog`."""
     return {"t": log.t, "z": log.z, "c": log.c, "zu": log.zu, "r_hat": log.r_hat, "u_hat": log.u_hat,
@@ -450,7 +456,8 @@ def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict,
     if inproc:
         fw, ports = backend.fw, backend.ports
         load, fw_cycle, take_delay = ports.load_values, fw.cycle, fw.take_delay
-    rows: list[dict] = []
+    rows: list = []  # in process: tuples in _TRUTH_KEYS + _LOG_KEYS order; else dicts
+    autopilot, L, W = world.autopilot, world.leader, world.wingman
     advance, truth, ping, uart, enc, head, pos = (world.advance, world.truth, world.ping, world.uart_bytes,
                                                   world.encoders, world.heading, world.position)
     set_duty = world.set_duty
@@ -471,7 +478,11 @@ def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict,
                 if p_kind == PING:
                     kk = done[0]
                     rel = truth(1)
-                    row = truth_columns(world, 1, rel)
+                    if inproc:  # truth_columns' values, in _TRUTH_KEYS order
+                        r, u, a, _ = rel
+                        row = (r, u, a, autopilot.maneuver, L.x, L.y, W.x, W.y, 0.5 * (W.vl + W.vr))
+                    else:
+                        row = truth_columns(world, 1, rel)
                     t_ping = world.t
                     echo = ping(1, rel)
                     tof = world.echo_times[1]
@@ -488,7 +499,9 @@ def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict,
                     set_duty(d_l, d_r, 1)
                     for payload in ports.sent:
                         world.broadcast(1, payload)
-                    row.update(log_columns(log))
+                    rows.append(row + (log.t, log.z, log.c, log.zu, log.r_hat, log.u_hat, log.a_hat, log.var_r,
+                                       log.var_u, log.var_a, log.mode, log.v_cmd, log.omega_cmd, log.duty_left,
+                                       log.duty_right, log.radio_age, log.echo_time, log.compute * 1e6))
                     event, delay = log.event, take_delay()
                 else:
                     s = Sensed(kk, t_ping, echo, tof, uart(world.t, 1), enc(1), head(1), pos(1))
@@ -497,8 +510,8 @@ def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict,
                     for payload in act.radio_tx:
                         world.broadcast(1, payload)
                     row.update(act.columns)
+                    rows.append(row)
                     event, delay = act.event, act.delay_next
-                rows.append(row)
                 if event is not None:
                     events.append(event)
                 done[0] = kk + 1
@@ -516,14 +529,23 @@ def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict,
             if progress is not None and k % 100 == 0:
                 progress(k)
     finally:
-        _fill_columns(cols, rows)
+        _fill_columns(cols, rows, _TRUTH_KEYS + _LOG_KEYS if inproc else None)
 
 
-def _fill_columns(cols: dict, rows: list[dict]) -> None:
-    """Write per-cycle rows into the NaN-filled column arrays (a key a row lacks stays NaN)."""
+def _fill_columns(cols: dict, rows: list, keys: tuple | None) -> None:
+    """Write per-cycle rows into the NaN-filled column arrays.
+
+    ``keys``: the rows are tuples of those columns' values; None: the rows
+    are dicts (a key a row lacks stays NaN). Either way each value is
+    converted to float64 as an element assignment converts it.
+    """
     m = len(rows)
     if not m:
         return
+    if keys is not None:
+        table = np.array(rows, dtype=np.float64)
+        for j, key in enumerate(keys):
+            cols[key][:m] = table[:, j]
+        return
     for key, arr in cols.items():
-        vals = [r.get(key, math.nan) for r in rows]
-        arr[:m] = vals
+        arr[:m] = [r.get(key, math.nan) for r in rows]

@@ -257,9 +257,16 @@ class World:
 
     def advance(self, T: float) -> None:
         """Run the plant over T (s); the leader broadcasts at its radio rate."""
-        self.autopilot.step(self.t, T)
-        if self.leader_radio.due(self.t):
-            self.leader_radio.step(self.t, self.leader_state())
-        for robot in (self.agents[:1] if self._lazy else self.agents):
-            robot.advance(T)
-        self.t += T
+        t = self.t
+        ap = self.autopilot
+        ap.step(t, T)
+        radio = self.leader_radio
+        if radio.due(t):  # leader_state()'s fields, without the object
+            L = self.leader
+            radio.broadcast(t, t, L.x, L.y, L.theta, 0.5 * (L.vl + L.vr), ap.accel_cmd, ap.maneuver)
+        if self._lazy:
+            self.leader.advance(T)
+        else:
+            for robot in self.agents:
+                robot.advance(T)
+        self.t = t + T
