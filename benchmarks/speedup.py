@@ -16,9 +16,16 @@ machine hits both alike. Workloads:
 * cli: one ``wingguard run paper --no-plots`` as a process, start-up and
   imports included;
 * campaign: ``run_campaign`` of ``paper`` over ``--campaign-seeds`` seeds
-  guarded and unguarded on a local Dask cluster of ``--workers`` workers;
-  throughput = runs / the campaign's ``exec_s`` (first submission to last
-  result; cluster start-up is printed apart).
+  guarded and unguarded on a local Dask cluster of ``--workers`` workers
+  whose processes have imported wingguard before the clock starts (in a long
+  campaign that import is paid once; in a short one it would weigh like
+  dozens of runs); throughput = runs / the campaign's ``exec_s`` (first
+  submission to last result; start-up and imports are printed apart).
+
+Wall-clock throughput is what a user sees, but on a shared machine it
+moves with everyone else's load; the CPU seconds per run (``process_time``
+of the run process, of the campaign's workers and client) are what the
+code costs, and both are printed with their ratios.
 
 Then (unless ``--no-golden``) all 80 runs of tests/golden/speed_summaries.json
 are re-run on this checkout and compared byte for byte
@@ -51,10 +58,10 @@ from wingguard.sim.summary import summarize
 seeds = json.loads(sys.argv[1])
 scn = load_scenario("paper")
 run_closed_loop(scn, 0, duration=2.0)  # warm caches (scenario, filter tables)
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 for i, seed in enumerate(seeds):
     summarize(run_closed_loop(scn, seed, guard_enabled=i % 2 == 0))
-print(json.dumps({"s": time.perf_counter() - t0, "n": len(seeds)}))
+print(json.dumps({"s": time.perf_counter() - t0, "cpu": time.process_time() - c0, "n": len(seeds)}))
 """
 
 CLI_CHILD = r"""
@@ -64,15 +71,27 @@ sys.exit(main(["run", "paper", "--seed", sys.argv[1], "--no-plots", "--out", sys
 """
 
 CAMPAIGN_CHILD = r"""
-import json, sys
+import json, logging, sys, time
 from pathlib import Path
+from dask.distributed import Client, LocalCluster
 from wingguard.campaign.runner import run_campaign
 from wingguard.config import load_scenario
-seeds, workers, out = int(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3])
-scn = load_scenario("paper")
-s = run_campaign(scn, seeds, [scn.filter.name], [], out, workers=workers, progress=False)
-print(json.dumps({"exec_s": s["exec_s"], "elapsed_s": s["elapsed_s"], "n": s["runs_executed"],
-                  "n_errors": s["n_errors"]}))
+if __name__ == "__main__":
+    seeds, workers, out = int(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3])
+    scn = load_scenario("paper")
+    t0 = time.perf_counter()
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                      silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+        # the workers import wingguard before the clock starts: steady-state throughput, as in a long campaign
+        client.run(lambda: __import__("wingguard.campaign.worker") and None)
+        warm = time.perf_counter() - t0
+        cpu = lambda: sum(client.run(time.process_time).values()) + time.process_time()  # workers + client
+        c0 = cpu()
+        s = run_campaign(scn, seeds, [scn.filter.name], [], out, scheduler=cluster.scheduler_address,
+                         progress=False)
+        c1 = cpu()
+    print(json.dumps({"exec_s": s["exec_s"], "elapsed_s": s["elapsed_s"], "n": s["runs_executed"],
+                      "n_errors": s["n_errors"], "warm_s": warm, "cpu": c1 - c0}))
 """
 
 
@@ -163,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         def run_measure(name, src, i):
             seeds = list(range(100 + i * args.runs, 100 + (i + 1) * args.runs))
             r, _ = child(src, RUN_CHILD, json.dumps(seeds))
-            print(f"  run      {name}: {r['n']} runs in {r['s']:.2f} s", flush=True)
+            print(f"  run      {name}: {r['n']} runs in {r['s']:.2f} s ({r['cpu']:.2f} s CPU)", flush=True)
             return r
 
         def cli_measure(name, src, i):
@@ -175,7 +194,8 @@ def main(argv: list[str] | None = None) -> int:
             r, wall = child(src, CAMPAIGN_CHILD, str(args.campaign_seeds), str(args.workers),
                             str(tmp / f"camp-{name}-{i}"))
             print(f"  campaign {name}: {r['n']} runs in {r['exec_s']:.1f} s exec ({r['elapsed_s']:.1f} s with "
-                  f"statistics, {wall:.1f} s process), {r['n_errors']} errors", flush=True)
+                  f"statistics; {r['cpu']:.1f} s CPU in the workers and client; cluster start-up and worker "
+                  f"imports {r['warm_s']:.1f} s, {wall:.1f} s process), {r['n_errors']} errors", flush=True)
             return r
 
         print("run workload (in process, 120 s of paper per run):")
@@ -186,21 +206,27 @@ def main(argv: list[str] | None = None) -> int:
         camps = interleaved(args.campaign_rounds, sides, campaign_measure)
         print(f"\nend: {load()}\n")
 
-        run_rate = {k: statistics.median(r["n"] / r["s"] for r in v) for k, v in runs.items()}
-        cli_wall = {k: statistics.median(v) for k, v in clis.items()}
-        camp_rate = {k: statistics.median(r["n"] / r["exec_s"] for r in v) for k, v in camps.items()}
-        ratios = {"run": run_rate["new"] / run_rate["ref"], "cli": cli_wall["ref"] / cli_wall["new"],
-                  "campaign": camp_rate["new"] / camp_rate["ref"]}
-        print(f"{'':34s}{'ref':>10s}{'new':>10s}{'ratio':>9s}")
-        print(f"{'run throughput, runs/s':34s}{run_rate['ref']:10.2f}{run_rate['new']:10.2f}{ratios['run']:8.2f}x")
-        print(f"{'wingguard run --no-plots, s':34s}{cli_wall['ref']:10.2f}{cli_wall['new']:10.2f}"
-              f"{ratios['cli']:8.2f}x")
-        print(f"{'campaign throughput, runs/s':34s}{camp_rate['ref']:10.2f}{camp_rate['new']:10.2f}"
-              f"{ratios['campaign']:8.2f}x")
-        per_run = args.workers / camp_rate["new"]
-        print(f"a 6,000-run campaign at the new rate: {6000 / camp_rate['new'] / 60:.1f} min on {args.workers} "
-              f"workers ({per_run * 1e3:.0f} ms per run per worker)")
-        for key in ("run", "campaign"):
+        med = statistics.median
+        run_rate = {k: med(r["n"] / r["s"] for r in v) for k, v in runs.items()}
+        run_cpu = {k: med(r["cpu"] / r["n"] for r in v) for k, v in runs.items()}
+        cli_wall = {k: med(v) for k, v in clis.items()}
+        camp_rate = {k: med(r["n"] / r["exec_s"] for r in v) for k, v in camps.items()}
+        camp_cpu = {k: med(r["cpu"] / r["n"] for r in v) for k, v in camps.items()}
+        ratios = {"run": run_rate["new"] / run_rate["ref"], "run_cpu": run_cpu["ref"] / run_cpu["new"],
+                  "cli": cli_wall["ref"] / cli_wall["new"], "campaign": camp_rate["new"] / camp_rate["ref"],
+                  "campaign_cpu": camp_cpu["ref"] / camp_cpu["new"]}
+        print(f"{'':40s}{'ref':>10s}{'new':>10s}{'ratio':>9s}")
+        rows = [("run throughput, runs/s (wall)", run_rate, "run", "{:10.2f}"),
+                ("run CPU per run, ms", {k: 1e3 * v for k, v in run_cpu.items()}, "run_cpu", "{:10.1f}"),
+                ("wingguard run --no-plots, s (wall)", cli_wall, "cli", "{:10.2f}"),
+                ("campaign throughput, runs/s (wall)", camp_rate, "campaign", "{:10.2f}"),
+                ("campaign CPU per run, ms", {k: 1e3 * v for k, v in camp_cpu.items()}, "campaign_cpu", "{:10.1f}")]
+        for label, vals, key, fmt in rows:
+            print(f"{label:40s}{fmt.format(vals['ref'])}{fmt.format(vals['new'])}{ratios[key]:8.2f}x")
+        print(f"\na 6,000-run campaign at the measured new rate: {6000 / camp_rate['new'] / 60:.1f} min on "
+              f"{args.workers} workers at this load; its CPU, {6000 * camp_cpu['new'] / 60:.1f} CPU-min, is "
+              f"{6000 * camp_cpu['new'] / args.workers / 60:.1f} min on {args.workers} idle cores")
+        for key in ("run", "run_cpu", "campaign", "campaign_cpu"):
             print(f"{key} >= {TARGET:g}x: {'met' if ratios[key] >= TARGET else 'NOT met'} ({ratios[key]:.2f}x)")
         if not args.no_golden:
             print("\ngolden (benchmarks/record_golden.py --check, this checkout):", flush=True)
