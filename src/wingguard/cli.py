@@ -111,10 +111,12 @@ def _cmd_filters(args) -> int:
     print(format_table(hdr, body))
     pct = lambda v: "N/A" if v is None else f"{100 * v:.0f}%"
     num = lambda v: "N/A" if v is None else f"{v:.3f}"
-    print("\nConsistency (share of steps whose run-averaged NEES / NIS lies in the 95% chi-square band) "
+    print("\nConsistency (share of steps whose run-averaged NEES / NIS lies in the 95% chi-square band; NIS of "
+          "accepted echoes only; r 2σ cover = share of steps with |r̂ - r| <= 2σ_r, 95.4% if consistent) "
           "and RMSE by phase (maneuvering = leader maneuver + 3 s)\n")
-    hdr2 = ["row", "NEES pass", "NIS pass", "gated", "r steady", "r man.", "u steady", "u man.", "a steady", "a man."]
-    body2 = [[n, pct(summ[n]["nees_pass"]), pct(summ[n]["nis_pass"]), str(summ[n]["gated"]),
+    hdr2 = ["row", "NEES pass", "NIS pass", "r 2σ cover", "gated", "r steady", "r man.", "u steady", "u man.", "a steady", "a man."]
+    body2 = [[n, pct(summ[n]["nees_pass"]), pct(summ[n]["nis_pass"]),
+              "N/A" if summ[n]["cov2_r"] is None else f"{100 * summ[n]['cov2_r']:.1f}%", str(summ[n]["gated"]),
               num(summ[n]["steady_r"]), num(summ[n]["man_r"]), num(summ[n]["steady_u"]),
               num(summ[n]["man_u"]), num(summ[n]["steady_a"]), num(summ[n]["man_a"])] for n in rows]
     print(format_table(hdr2, body2))
@@ -123,7 +125,7 @@ def _cmd_filters(args) -> int:
     if args.json:
         doc = {"scenario": scn.name, "runs": runs, "seed": args.seed, "tuned_q": q, "radio_q": qr,
                "filters": {n: {k: summ[n][k] for k in ("rmse_r", "rmse_u", "rmse_a", "ci95_r", "ci95_u",
-                                                       "ci95_a", "nees_pass", "nis_pass")}
+                                                       "ci95_a", "nees_pass", "nis_pass", "cov2_r")}
                            | {"phases": {k: summ[n][k] for k in summ[n] if k.startswith(("steady_", "man_"))},
                               "gated": summ[n]["gated"]} for n in rows}}
         try:

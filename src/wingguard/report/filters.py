@@ -32,7 +32,7 @@ class FilterTrace:
 
     x: np.ndarray  # (n, 3) estimates r, u, a
     P: np.ndarray  # (n, 3, 3) covariances (NaN where undefined)
-    nis: np.ndarray  # (n,) NIS of range updates (NaN = none)
+    nis: np.ndarray  # (n,) NIS of accepted range updates (NaN = none, or gated out as an outlier)
     rejects: int = 0
 
 
@@ -50,7 +50,9 @@ def run_estimator(est, s: Stream, want_cov: bool = True) -> FilterTrace:
         if not est.initialized:
             continue
         x[k] = est.estimate
-        if zk == zk:
+        if zk == zk and not getattr(est, "rejected", False):
+            # a gated echo never entered the estimate: scoring its NIS would count the outliers
+            # the gate exists to reject against the filter's consistency
             nis[k] = est.nis
         if want_cov:
             P[k] = est.covariance()
@@ -96,6 +98,20 @@ def nees(tr: FilterTrace, s: Stream) -> np.ndarray:
         sol = np.linalg.solve(tr.P[ok], e[ok][..., None])[..., 0]
         out[ok] = np.einsum("ij,ij->i", e[ok], sol)
     return out
+
+
+def coverage2(tr: FilterTrace, s: Stream, warmup: float = 2.0) -> float:
+    """Share of steps (after the warm-up, s) whose range truth lies within 2 sigma of r-hat.
+
+    A consistent Gaussian estimate covers the truth on 95.4% of steps.
+    """
+    k0 = int(round(warmup / s.T))
+    e = (s.r - tr.x[:, 0])[k0:]
+    var = tr.P[k0:, 0, 0] if tr.P.size else np.full(len(e), np.nan)
+    ok = np.isfinite(e) & np.isfinite(var)
+    if not ok.any():
+        return math.nan
+    return float(np.mean(e[ok] * e[ok] <= 4.0 * var[ok]))
 
 
 def pass_rate(values: np.ndarray, dof: int) -> float:
@@ -164,11 +180,16 @@ def trace_row(name: str, scn: Scenario, s: Stream, tuned_q: float, radio_q: floa
 
 
 def bench_stream(scn: Scenario, s: Stream, rows, tuned_q: float, radio_q: float) -> dict[str, tuple]:
-    """Score every row on one stream: name -> (scores, nees per step, nis per step, gated)."""
+    """Score every row on one stream: name -> (scores, nees per step, nis per step, gated).
+
+    ``scores`` also holds ``cov2_r``, the stream's 2-sigma coverage of the range.
+    """
     out = {}
     for name in rows:
         tr = trace_row(name, scn, s, tuned_q, radio_q)
-        out[name] = (score(tr, s), nees(tr, s), tr.nis, tr.rejects)
+        sc = score(tr, s)
+        sc["cov2_r"] = coverage2(tr, s)
+        out[name] = (sc, nees(tr, s), tr.nis, tr.rejects)
     return out
 
 
@@ -212,6 +233,8 @@ class Benchmark:
             ps = pass_rate(nis_a, 1)
             row["nees_pass"] = None if math.isnan(pr) else pr
             row["nis_pass"] = None if math.isnan(ps) else ps
+            cov = [r["cov2_r"] for r in sc if np.isfinite(r.get("cov2_r", math.nan))]
+            row["cov2_r"] = float(np.mean(cov)) if cov else None
             row["gated"] = self.rejects[name]
             out[name] = row
         return out
