@@ -26,7 +26,7 @@ import math
 
 from ..types import LeaderState
 
-__all__ = ["radio_aids", "radio_range", "own_accel", "refer_to_trigger"]
+__all__ = ["radio_aids", "radio_range", "own_accel", "refer_to_trigger", "OwnMotion", "exp_lag"]
 
 
 def radio_aids(leader: LeaderState | None, age: float, own_heading: float, own_x: float, own_y: float,
@@ -87,3 +87,58 @@ def own_accel(cmd_left: float, cmd_right: float, v_left: float, v_right: float, 
 def refer_to_trigger(z: float, tof: float, u: float) -> float:
     """Refer a range that reflected at t + tof/2 back to the trigger time t (u in m/s; NaN counts as 0)."""
     return z - (0.0 if u != u else u) * 0.5 * tof
+
+
+def exp_lag(x: float) -> float:
+    """e^x for the wheel lag's |x| <= ~0.7 (x = time / wheel_tau): degree-5 Taylor polynomial.
+
+    The 8051 image links no expf; this is what it computes (wg_fw.c). Relative
+    error below x^6/720 e^|x|: 3e-4 at |x| = 0.7, where the lag's own model error
+    (duty quantization, per-wheel clipping) is larger. Beyond |x| = 1 it is only
+    an approximation (the caller never goes there: delays are within one period).
+    """
+    return 1.0 + x * (1.0 + x * (0.5 + x * (1.0 / 6.0 + x * (1.0 / 24.0 + x * (1.0 / 120.0)))))
+
+
+class OwnMotion:
+    """The wingman's own forward speed and acceleration at the trigger time t_k.
+
+    The encoders are read ``delay`` s after the trigger (after the echo wait
+    in the closed loop), and the wheel targets ``cmd`` set at the previous
+    read have acted since. The mean wheel speed follows the first-order lag
+    v' = (cmd - v)/tau, so between two reads (Δ = T + delay_k - delay_{k-1})
+
+    .. math::
+
+        \hat v^-   &= cmd + (\hat v - cmd) e^{-\Delta/\tau},\qquad
+        \hat v = \hat v^- + g (v_{read} - \hat v^-) \\
+        v(t_k)     &= cmd + (\hat v - cmd) e^{\delta/\tau},\qquad
+        a(t_k) = \mathrm{clip}((cmd - v(t_k))/\tau, \pm a_{max})
+
+    a fixed-gain observer (g) on the wheel model that averages the encoder
+    noise, referred back over the read delay to t_k: the instant whose range,
+    speed and acceleration the filter estimates, and the acceleration that then
+    acts (the new targets only act from the read on). The previous
+    ``own_accel`` read the encoders as if at t_k and applied the new targets.
+    """
+
+    def __init__(self, tau: float, a_max: float, T: float, gain: float) -> None:
+        self.tau, self.a_max, self.T, self.g = float(tau), float(a_max), float(T), float(gain)
+        self.inv_tau = 1.0 / self.tau
+        self.v = math.nan  # m/s, observer estimate at the last read
+        self.delay = 0.0  # s, the last read's delay after its trigger
+
+    def update(self, v_read: float, cmd: float, delay: float) -> tuple[float, float]:
+        """Fold in this cycle's mean encoder speed (m/s) read ``delay`` s after the trigger,
+        with ``cmd`` the mean wheel target in effect since the last read; returns (v, a) at the trigger."""
+        it = self.inv_tau
+        if self.v != self.v:
+            v = v_read
+        else:
+            vp = cmd + (self.v - cmd) * exp_lag(-(self.T + delay - self.delay) * it)
+            v = vp + self.g * (v_read - vp)
+        self.v, self.delay = v, delay
+        v0 = cmd + (v - cmd) * exp_lag(delay * it)
+        a = (cmd - v0) * it
+        am = self.a_max
+        return v0, (am if a > am else (-am if a < -am else a))

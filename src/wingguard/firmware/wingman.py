@@ -31,7 +31,7 @@ from ..radio.link import WingmanRadio
 from ..radio.payload import PayloadError, encode_payload
 from ..radio.xbee import node_address
 from ..types import LeaderState, Mode
-from .aids import own_accel, radio_aids, radio_range, refer_to_trigger
+from .aids import OwnMotion, radio_aids, radio_range, refer_to_trigger
 from .ports import Clock, Motors, Navigation, RadioPort, RangeSensor
 
 __all__ = ["WingmanFirmware", "CycleLog", "InLoopFilterError", "INTENT_CODES"]
@@ -137,6 +137,7 @@ class WingmanFirmware:
         self.k = 0  # cycle counter
         self.last_range_t = 0.0  # s; boot counts as the last news, so start-up is not a failsafe
         self.cmd = (scn.leader.cruise_speed, scn.leader.cruise_speed)  # last wheel speed targets
+        self.own = OwnMotion(scn.robot.wheel_tau, scn.robot.max_wheel_accel, scn.period, scn.filter.own_gain)
         self._v_cmd_prev = scn.leader.cruise_speed  # m/s, last speed command (for the broadcast accel)
         self.deadline_overruns = 0
         self.radio_refused = 0  # leader states whose time stamp does not fit the clock
@@ -185,7 +186,9 @@ class WingmanFirmware:
                 self.echoes_refused += 1
         f = self.filter
         r_prev = f.estimate[0] if f.initialized else math.nan
-        c, zu = radio_aids(leader, age, heading, x, y, 0.5 * (vl + vr), own_accel(*self.cmd, vl, vr, self.robot.wheel_tau, self.robot.max_wheel_accel),
+        # own speed and acceleration referred from the read (after the echo wait) to the trigger t
+        v_own, a_own = self.own.update(0.5 * (vl + vr), 0.5 * (self.cmd[0] + self.cmd[1]), tof)
+        c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own,
                            r_prev if r_prev == r_prev else (z or 0.0), self.aid_timeout)
         if z is not None and f.initialized:
             u_prev = f.estimate[1]  # the estimate, not this cycle's raw radio speed (which may be wild)

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..acoustics import range_from_echo
 from ..config import Scenario
-from ..firmware.aids import own_accel, radio_aids, refer_to_trigger
+from ..firmware.aids import OwnMotion, radio_aids, refer_to_trigger
 from ..radio.link import WingmanRadio
 from .kinematic import StationKeeper
 from .world import World
@@ -56,7 +56,8 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
     radio = WingmanRadio()
     T, n = scn.period, int(round(scn.duration / scn.period))
     temp = scn.sensor.air_temperature
-    tau, a_max = scn.robot.wheel_tau, scn.robot.max_wheel_accel
+    own = OwnMotion(scn.robot.wheel_tau, scn.robot.max_wheel_accel, T, scn.filter.own_gain)
+    cmd = 0.5 * (world.wingman.cmd_l + world.wingman.cmd_r)  # m/s, the targets acting until this read
     cols = {k: np.full(n, math.nan) for k in STREAM_COLUMNS}
     last = None
     for k in range(n):
@@ -67,10 +68,13 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
         for msg in radio.feed(world.uart_bytes(t + world.last_echo_time)):
             last = msg
         vl, vr = world.encoders()
+        # c is the acceleration now, under the targets in effect now (the new ones act from here on,
+        # over the period the filter propagates next; the truth a is logged before they act)
+        v_own, a_own = own.update(0.5 * (vl + vr), cmd, 0.0)
         v_left, v_right = keeper.command(world)
-        own = own_accel(v_left, v_right, vl, vr, tau, a_max)
+        cmd = 0.5 * (v_left + v_right)
         px, py = world.position()
-        c, zu = radio_aids(last, t - last.t if last else math.inf, world.heading(), px, py, 0.5 * (vl + vr), own,
+        c, zu = radio_aids(last, t - last.t if last else math.inf, world.heading(), px, py, v_own, a_own,
                            z if z is not None else scn.desired_separation, scn.filter.aid_timeout)
         if z is not None:
             # every filter shares this z, so it is referred back with the radio speed, not an estimate
