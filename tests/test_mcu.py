@@ -419,10 +419,16 @@ def test_firmware_ranges_boots_on_two_echoes_and_counts_echo_faults(fw_image):
     assert math.isnan(logs[4]["z"]) and logs[4]["flags"] & pinmap.LOG_FLAGS["echo_stuck"]
     assert (st["echo_timeouts"], st["echo_stuck"], st["deadline_overruns"]) == (1, 1, 0)
     # 2000 counts per cycle = 2000 * 1e-4 m / 0.1 s = 2 m/s; no leader: c = -own_accel, the previous
-    # wheel targets (v_cmd, straight) through the 0.15 s wheel lag
+    # wheel targets (v_cmd, straight) through the 0.15 s wheel lag, the reading referred back from
+    # the end of the echo wait (echo time, or the 98 ms timeout) to the trigger: by hand,
+    # v(t) = cmd + (v_read - cmd) e^(tof/tau), a = (cmd - v(t)) / tau (math.exp: the chip's
+    # Pade approximant is within 2e-4 of it here)
     for prev, cur in zip(logs, logs[1:]):
         assert prev["omega_cmd"] == 0.0
-        assert cur["c"] == pytest.approx(-(prev["v_cmd"] - 2.0) / 0.15, rel=1e-5, abs=1e-6)
+        tof = cur["echo_ticks"] / 22_118_400 if cur["echo_ticks"] else 0.098
+        assert 0.0 < tof <= 0.0981
+        want = (2.0 - prev["v_cmd"]) * math.exp(tof / 0.15) / 0.15
+        assert cur["c"] == pytest.approx(want, rel=3e-4, abs=1e-6)
     # the timebase serviced the watchdog once a ms: writes between IDLE marks = ms between them
     feeds = np.diff(run.wdt_writes)
     ms = np.diff(run.marks[:, -1]) / 12 / 22_118_400 * 1000

@@ -32,6 +32,7 @@
 static const uint8_t I6[6] = {0, 0, 0, 1, 1, 2};
 static const uint8_t J6[6] = {0, 1, 2, 1, 2, 2};
 static const uint8_t SYM[9] = {0, 1, 2, 1, 3, 4, 2, 4, 5};
+static const int8_t Q0[6] = {3, -2, -1, 2, 1, 1};  /* A^-T A^-1 (wg_akf_init) */
 
 typedef struct {
     float x[3];                         /* r (m), u (m/s), a or residual a (m/s^2) */
@@ -68,29 +69,14 @@ static float dot3(const WG_XDATA float *a, const WG_XDATA float *b)
 void wg_akf_init(void)
 {
     uint8_t i;
-    F.initialized = 0;
-    for (i = 0; i < 3; i++) {
-        F.x[i] = 0.0f;
-        F.b[i] = 0.0f;
-        F.w[i] = 0.0f;
-    }
-    for (i = 0; i < 6; i++)
-        F.p[i] = 0.0f;
-    F.c = 0.0f;
-    F.rejected = 0;
-    F.consecutive = 0;
-    F.rejected_u = 0;
-    F.consecutive_u = 0;
+    for (i = 0; i < sizeof(wg_akf_t); i++)
+        ((WG_XDATA uint8_t *)&F)[i] = 0;  /* x, P, B, the counters and flags; 0.0f is all zero bits */
     F.q_scale = WG_S_MIN;  /* both couplings start from the quiet-flight Q */
     F.ratio = 1.0f;
-    F.hist = 0;
     F.w[0] = 1.0f;  /* persistence: W = V = e_0 */
     /* P^w = p0 I  ->  P^v = p0 A^-T A^-1 = p0 [[3,-2,-1],[-2,2,1],[-1,1,1]] */
-    F.q[0] = WG_LAYER_P0_00; F.q[1] = WG_LAYER_P0_01; F.q[2] = WG_LAYER_P0_02;
-    F.q[3] = WG_LAYER_P0_11; F.q[4] = WG_LAYER_P0_12; F.q[5] = WG_LAYER_P0_22;
-    F.nb = 0.0f;
-    F.m = 0.0f;
-    F.m_valid = 0;
+    for (i = 0; i < 6; i++)
+        F.q[i] = WG_LAYER_P0 * (float)Q0[i];
 }
 
 /* a + T b + H c and a + T b, left to right (the rows of Phi; one copy of each in flash) */
@@ -152,6 +138,21 @@ static void joseph(uint8_t col, float S, float y)
     }
 }
 
+/* y = z - x_col ; S = P_col,col + R ; gated out (returns 1) while y^2/S > gate, at most
+ * MAX_REJECTS in a row; else the Joseph update. One copy for the range and the speed. */
+static uint8_t gated_update(uint8_t col, float z, float R, WG_XDATA uint8_t *consecutive)
+{
+    float y = z - F.x[col];
+    float S = F.p[SYM[4 * col]] + R;
+    if (y * y / S > WG_GATE && *consecutive < WG_MAX_REJECTS) {
+        (*consecutive)++;  /* gated out as an outlier */
+        return 1;
+    }
+    *consecutive = 0;
+    joseph(col, S, y);
+    return 0;
+}
+
 /* Measurement update (and the initialization on the first range).
  * Returns 1 if the layer must run this cycle (Python: _after_update called). */
 uint8_t wg_akf_update(uint8_t have_z, float z, float c, uint8_t have_zu, float zu)
@@ -165,43 +166,25 @@ uint8_t wg_akf_update(uint8_t have_z, float z, float c, uint8_t have_zu, float z
 #endif
     F.rejected = 0;  /* this cycle's range measurement was gated out */
     F.rejected_u = 0;
+    if (F.initialized || have_z)
+        F.c = c;
     if (!F.initialized) {
         if (!have_z)
             return 0;
+        /* x and P are still all zero from wg_akf_init (the filter starts once, never again) */
         F.x[0] = z;
-        F.x[1] = have_zu ? zu : 0.0f;
-        F.x[2] = 0.0f;
-        F.p[0] = WG_R; F.p[1] = 0.0f; F.p[2] = 0.0f;
-        F.p[3] = have_zu ? WG_R_U : WG_P0_U; F.p[4] = 0.0f; F.p[5] = WG_P0_A;
+        if (have_zu)
+            F.x[1] = zu;
+        F.p[0] = WG_R;
+        F.p[3] = have_zu ? WG_R_U : WG_P0_U;
+        F.p[5] = WG_P0_A;
         F.initialized = 1;
-        F.c = c;
         return 1;
     }
-    F.c = c;
-    if (have_z) {
-        /* y = z - H x ; S = H P H' + R */
-        y = z - F.x[0];
-        S = F.p[0] + WG_R;
-        if (y * y / S > WG_GATE && F.consecutive < WG_MAX_REJECTS) {
-            F.consecutive++;  /* gated out as an outlier */
-            F.rejected = 1;
-        } else {
-            F.consecutive = 0;
-            joseph(0, S, y);
-        }
-    }
-    if (have_zu) {
-        /* speed: H = e_1, c = column 1 of P; gated like a range outlier */
-        y = zu - F.x[1];
-        S = F.p[3] + WG_R_U;
-        if (y * y / S > WG_GATE && F.consecutive_u < WG_MAX_REJECTS) {
-            F.consecutive_u++;
-            F.rejected_u = 1;
-        } else {
-            F.consecutive_u = 0;
-            joseph(1, S, y);
-        }
-    }
+    if (have_z)
+        F.rejected = gated_update(0, z, WG_R, &F.consecutive);
+    if (have_zu)  /* speed: H = e_1, c = column 1 of P; gated like a range outlier */
+        F.rejected_u = gated_update(1, zu, WG_R_U, &F.consecutive_u);
     return 1;
 }
 

@@ -4,7 +4,7 @@
  *
  *   1. z = range_from_echo(ticks)              (None when no echo / timed out)
  *   2. radio: the accepted leader state        (judged byte by byte, wg_xbee.c)
- *   3. encoders, heading, position; own_accel(cmd, v_l, v_r);
+ *   3. encoders, heading, position; own_motion(v, cmd, tof) -> own speed, accel at t;
  *      radio_aids(leader, age, ..., r_prev or z or 0) -> c, zu;
  *      z referred to the trigger (filter running) or the two-echo start-up check;
  *      filter step(z, c, zu)
@@ -40,11 +40,6 @@ void wg_fw_init(void)
     wg_out.u = 0.0f;
 }
 
-static float clamp_accel(float a)
-{
-    return a < -WG_MAX_WHEEL_ACCEL ? -WG_MAX_WHEEL_ACCEL : (a > WG_MAX_WHEEL_ACCEL ? WG_MAX_WHEEL_ACCEL : a);
-}
-
 uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile __data uint8_t *abort)
 {
     uint8_t have_z, was_valid;
@@ -53,7 +48,6 @@ uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile
 
     /* 1. range_from_echo: r = c(T) n tick / 2 */
     have_z = echo_ticks != 0 && echo_ticks <= WG_ECHO_MAX_COUNTS;
-    z = have_z ? (float)echo_ticks * WG_RANGE_PER_COUNT : 0.0f;
     /* 2. the leader state (newest accepted) */
     wg_in.flags = 0;
     if (wg_leader.valid) {
@@ -75,8 +69,20 @@ uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile
     wg_in.x = nav->x;
     wg_in.y = nav->y;
     wg_in.heading = nav->heading;
-    wg_in.own_speed = 0.5f * (vl + vr);
-    wg_in.own_accel = 0.5f * (clamp_accel((cmd_l - vl) * WG_INV_WHEEL_TAU) + clamp_accel((cmd_r - vr) * WG_INV_WHEEL_TAU));
+    /* own speed and acceleration at the trigger (firmware.aids.OwnMotion): the mean wheel speed
+     * read the echo time (or the timeout) after it, referred back through the lag under the
+     * targets in effect since the last read */
+    d = 0.5f * (cmd_l + cmd_r);
+    vl = 0.5f * (vl + vr) - d;
+    vr = echo_ticks ? (float)echo_ticks * WG_TICK_PER_TAU : WG_TIMEOUT_PER_TAU;  /* x = tof / tau */
+    z = vr * vr + 12.0f;
+    vr = 6.0f * vr;
+    vl = vl * ((z + vr) / (z - vr));  /* e^x: Pade (2,2), firmware.aids.exp_lag (no expf is linked) */
+    wg_in.own_speed = d + vl;
+    vl = vl * -WG_INV_WHEEL_TAU;
+    wg_in.own_accel = vl < -WG_MAX_WHEEL_ACCEL ? -WG_MAX_WHEEL_ACCEL : (vl > WG_MAX_WHEEL_ACCEL ? WG_MAX_WHEEL_ACCEL : vl);
+    /* (step 1's range, computed here: z served as scratch above) */
+    z = have_z ? (float)echo_ticks * WG_RANGE_PER_COUNT : 0.0f;
     was_valid = wg_out.valid;  /* the filter ran before this cycle */
     wg_in.r_aid = was_valid ? wg_out.r : z;
     wg_aids();       /* radio aids c, zu and the bearing, on the chip */

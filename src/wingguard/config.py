@@ -242,7 +242,6 @@ class FilterConfig(_Section):
     singer_s_min: PosFloat = 0.3  # akf-singer: Q scale in steady flight (from benchmarks/akf_singer_study.py)
     speed_var: PosFloat = 0.01  # (m/s)^2, assumed variance of the radio-aided speed
     aid_timeout: PosFloat = 0.5  # s, radio data older than this is not used
-    own_gain: Annotated[float, Field(gt=0.0, le=1.0)] = 0.15  # own wheel speed observer gain (firmware/aids.OwnMotion)
 
 
 class GuardConfig(_Section):

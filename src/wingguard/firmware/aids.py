@@ -26,7 +26,7 @@ import math
 
 from ..types import LeaderState
 
-__all__ = ["radio_aids", "radio_range", "own_accel", "refer_to_trigger", "OwnMotion", "exp_lag"]
+__all__ = ["radio_aids", "radio_range", "refer_to_trigger", "own_motion", "exp_lag"]
 
 
 def radio_aids(leader: LeaderState | None, age: float, own_heading: float, own_x: float, own_y: float,
@@ -77,68 +77,49 @@ def radio_range(leader: LeaderState, age: float, own_x: float, own_y: float) -> 
                       leader.y + leader.speed * math.sin(h) * age - own_y)
 
 
-def own_accel(cmd_left: float, cmd_right: float, v_left: float, v_right: float, tau: float, a_max: float) -> float:
-    """The wingman's predicted forward acceleration (m/s^2): its wheel targets through the wheel lag."""
-    al = max(-a_max, min(a_max, (cmd_left - v_left) / tau))
-    ar = max(-a_max, min(a_max, (cmd_right - v_right) / tau))
-    return 0.5 * (al + ar)
-
-
 def refer_to_trigger(z: float, tof: float, u: float) -> float:
     """Refer a range that reflected at t + tof/2 back to the trigger time t (u in m/s; NaN counts as 0)."""
     return z - (0.0 if u != u else u) * 0.5 * tof
 
 
 def exp_lag(x: float) -> float:
-    """e^x for the wheel lag's |x| <= ~0.7 (x = time / wheel_tau): degree-5 Taylor polynomial.
+    """e^x for the wheel lag's |x| <= ~0.7 (x = time / wheel_tau): the (2,2) Pade approximant.
 
-    The 8051 image links no expf; this is what it computes (wg_fw.c). Relative
-    error below x^6/720 e^|x|: 3e-4 at |x| = 0.7, where the lag's own model error
-    (duty quantization, per-wheel clipping) is larger. Beyond |x| = 1 it is only
-    an approximation (the caller never goes there: delays are within one period).
+    .. math:: e^x \approx \frac{12 + 6x + x^2}{12 - 6x + x^2}
+
+    The 8051 image links no expf (and has ~1 KB of flash to spare); this is
+    what it computes (wg_fw.c), in 6 float operations. Relative error
+    x^5/720 e^x to leading order: 1.7e-4 at x = 0.65 (an echo at 16.8 m
+    over tau = 0.15 s), 1.9e-4 at x = -0.67 (one period), below the lag
+    model's own error (duty quantization, per-wheel clipping) and far below
+    the encoder noise it is applied to. Only for |x| < ~1.
     """
-    return 1.0 + x * (1.0 + x * (0.5 + x * (1.0 / 6.0 + x * (1.0 / 24.0 + x * (1.0 / 120.0)))))
+    x2 = x * x + 12.0
+    x6 = 6.0 * x
+    return (x2 + x6) / (x2 - x6)
 
 
-class OwnMotion:
-    """The wingman's own forward speed and acceleration at the trigger time t_k.
+def own_motion(v_read: float, cmd: float, delay: float, tau: float, a_max: float) -> tuple[float, float]:
+    """The wingman's own forward speed (m/s) and acceleration (m/s^2) at the trigger time t_k.
 
     The encoders are read ``delay`` s after the trigger (after the echo wait
-    in the closed loop), and the wheel targets ``cmd`` set at the previous
-    read have acted since. The mean wheel speed follows the first-order lag
-    v' = (cmd - v)/tau, so between two reads (Δ = T + delay_k - delay_{k-1})
+    in the closed loop; 0 in the open-loop stream generator), and the mean
+    wheel target ``cmd`` set at the previous read has acted since (the new
+    targets act only from this read on). The mean wheel speed follows the
+    first-order lag v' = (cmd - v)/tau, so referred back over the delay
 
     .. math::
 
-        \hat v^-   &= cmd + (\hat v - cmd) e^{-\Delta/\tau},\qquad
-        \hat v = \hat v^- + g (v_{read} - \hat v^-) \\
-        v(t_k)     &= cmd + (\hat v - cmd) e^{\delta/\tau},\qquad
+        v(t_k) = cmd + (v_{read} - cmd) e^{\delta/\tau},\qquad
         a(t_k) = \mathrm{clip}((cmd - v(t_k))/\tau, \pm a_{max})
 
-    a fixed-gain observer (g) on the wheel model that averages the encoder
-    noise, referred back over the read delay to t_k: the instant whose range,
-    speed and acceleration the filter estimates, and the acceleration that then
-    acts (the new targets only act from the read on). The previous
-    ``own_accel`` read the encoders as if at t_k and applied the new targets.
+    which is the acceleration at the instant the filter estimates and that
+    then acts over the period it propagates. The former ``own_accel`` took the
+    encoder reading as if at t_k and applied the new targets, which only act
+    after it. (Per-wheel clipping is applied to the mean: the formation
+    commands stay far inside a_max tau = 0.6 m/s of a wheel's speed.)
+    The C twin is wg_fw.c.
     """
-
-    def __init__(self, tau: float, a_max: float, T: float, gain: float) -> None:
-        self.tau, self.a_max, self.T, self.g = float(tau), float(a_max), float(T), float(gain)
-        self.inv_tau = 1.0 / self.tau
-        self.v = math.nan  # m/s, observer estimate at the last read
-        self.delay = 0.0  # s, the last read's delay after its trigger
-
-    def update(self, v_read: float, cmd: float, delay: float) -> tuple[float, float]:
-        """Fold in this cycle's mean encoder speed (m/s) read ``delay`` s after the trigger,
-        with ``cmd`` the mean wheel target in effect since the last read; returns (v, a) at the trigger."""
-        it = self.inv_tau
-        if self.v != self.v:
-            v = v_read
-        else:
-            vp = cmd + (self.v - cmd) * exp_lag(-(self.T + delay - self.delay) * it)
-            v = vp + self.g * (v_read - vp)
-        self.v, self.delay = v, delay
-        v0 = cmd + (v - cmd) * exp_lag(delay * it)
-        a = (cmd - v0) * it
-        am = self.a_max
-        return v0, (am if a > am else (-am if a < -am else a))
+    e = (v_read - cmd) * exp_lag(delay / tau)
+    a = -e / tau
+    return cmd + e, (a_max if a > a_max else (-a_max if a < -a_max else a))

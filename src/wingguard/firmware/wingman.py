@@ -31,7 +31,7 @@ from ..radio.link import WingmanRadio
 from ..radio.payload import PayloadError, encode_payload
 from ..radio.xbee import node_address
 from ..types import LeaderState, Mode
-from .aids import OwnMotion, radio_aids, radio_range, refer_to_trigger
+from .aids import own_motion, radio_aids, radio_range, refer_to_trigger
 from .ports import Clock, Motors, Navigation, RadioPort, RangeSensor
 
 __all__ = ["WingmanFirmware", "CycleLog", "InLoopFilterError", "INTENT_CODES"]
@@ -137,7 +137,6 @@ class WingmanFirmware:
         self.k = 0  # cycle counter
         self.last_range_t = 0.0  # s; boot counts as the last news, so start-up is not a failsafe
         self.cmd = (scn.leader.cruise_speed, scn.leader.cruise_speed)  # last wheel speed targets
-        self.own = OwnMotion(scn.robot.wheel_tau, scn.robot.max_wheel_accel, scn.period, scn.filter.own_gain)
         self._v_cmd_prev = scn.leader.cruise_speed  # m/s, last speed command (for the broadcast accel)
         self.deadline_overruns = 0
         self.radio_refused = 0  # leader states whose time stamp does not fit the clock
@@ -187,7 +186,8 @@ class WingmanFirmware:
         f = self.filter
         r_prev = f.estimate[0] if f.initialized else math.nan
         # own speed and acceleration referred from the read (after the echo wait) to the trigger t
-        v_own, a_own = self.own.update(0.5 * (vl + vr), 0.5 * (self.cmd[0] + self.cmd[1]), tof)
+        v_own, a_own = own_motion(0.5 * (vl + vr), 0.5 * (self.cmd[0] + self.cmd[1]), tof, self.robot.wheel_tau,
+                                  self.robot.max_wheel_accel)
         c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own,
                            r_prev if r_prev == r_prev else (z or 0.0), self.aid_timeout)
         if z is not None and f.initialized:

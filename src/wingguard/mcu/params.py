@@ -236,6 +236,9 @@ def _board_defines(scn: Scenario, clock: str) -> dict[str, str]:
         "WG_BOOT_TOL": _f32(4.0 * math.sqrt(scn.filter_r) + 0.5),
         "WG_ENC_SPEED_PER_COUNT": _f32(ENC_M_PER_COUNT / scn.period),
         "WG_INV_WHEEL_TAU": _f32(1.0 / scn.robot.wheel_tau),
+        # own_motion (firmware.aids) refers the encoders back over the echo time, in units of tau
+        "WG_TICK_PER_TAU": _f32(tick / scn.robot.wheel_tau),
+        "WG_TIMEOUT_PER_TAU": _f32(scn.sensor.echo_timeout / scn.robot.wheel_tau),
         "WG_MAX_WHEEL_ACCEL": _f32(scn.robot.max_wheel_accel),
         "WG_LEADER_ADDR64": ", ".join(f"0x{b:02X}" for b in LEADER_ADDR64.to_bytes(8, "big")),
         "WG_BAUD": str(scn.radio.baud),

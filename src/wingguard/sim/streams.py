@@ -19,7 +19,7 @@ import numpy as np
 
 from ..acoustics import range_from_echo
 from ..config import Scenario
-from ..firmware.aids import OwnMotion, radio_aids, refer_to_trigger
+from ..firmware.aids import own_motion, radio_aids, refer_to_trigger
 from ..radio.link import WingmanRadio
 from .kinematic import StationKeeper
 from .world import World
@@ -56,7 +56,7 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
     radio = WingmanRadio()
     T, n = scn.period, int(round(scn.duration / scn.period))
     temp = scn.sensor.air_temperature
-    own = OwnMotion(scn.robot.wheel_tau, scn.robot.max_wheel_accel, T, scn.filter.own_gain)
+    tau, a_max = scn.robot.wheel_tau, scn.robot.max_wheel_accel
     cmd = 0.5 * (world.wingman.cmd_l + world.wingman.cmd_r)  # m/s, the targets acting until this read
     cols = {k: np.full(n, math.nan) for k in STREAM_COLUMNS}
     last = None
@@ -70,7 +70,7 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
         vl, vr = world.encoders()
         # c is the acceleration now, under the targets in effect now (the new ones act from here on,
         # over the period the filter propagates next; the truth a is logged before they act)
-        v_own, a_own = own.update(0.5 * (vl + vr), cmd, 0.0)
+        v_own, a_own = own_motion(0.5 * (vl + vr), cmd, 0.0, tau, a_max)
         v_left, v_right = keeper.command(world)
         cmd = 0.5 * (v_left + v_right)
         px, py = world.position()
