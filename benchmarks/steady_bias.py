@@ -1,6 +1,10 @@
 """Closed-loop steady-formation bias of the in-loop estimate: mean(r̂ - r), mean(zu - u), mean(ĉ... ) per R.
 
-Run: python benchmarks/steady_bias.py [--scenario paper] [--seeds 0-19] [--R 1,2] [--filter NAME] [--jobs 2]
+Run: python benchmarks/steady_bias.py [--scenario paper] [--seeds 0-19] [--R 1,2]
+     [--filters akf-radio,akf-radio-tobit] [--jobs 2]
+
+Each filter runs in the loop (``-tobit``: the same row with the echo timeout
+as a censored measurement, filter.censor).
 
 Steady formation: the guard in FORMATION, no leader maneuver for the last
 3 s (the filter benchmark's maneuver tail) and t >= 5 s. Per R the
@@ -64,18 +68,18 @@ def main() -> None:
     ap.add_argument("--scenario", default="paper")
     ap.add_argument("--seeds", default="0-19")
     ap.add_argument("--R", default="1,2", help="comma-separated sensor noise variances, m^2")
-    ap.add_argument("--filter", default=None)
+    ap.add_argument("--filters", default="akf-radio,akf-radio-tobit", help="comma-separated in-loop filter rows")
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args()
     base = load_scenario(args.scenario)
     seeds = _seeds(args.seeds)
-    print(f"{args.scenario}, seeds {seeds[0]}..{seeds[-1]}, filter {args.filter or base.filter.name}; "
+    print(f"{args.scenario}, seeds {seeds[0]}..{seeds[-1]}; "
           f"steady formation = FORMATION, no maneuver for {TAIL} s, t >= 5 s")
-    print(f"{'R':>4}  {'steps':>6}  {'mean(r̂-r) m':>13} {'95% CI (seeds)':>20}  {'mean(zu-u) m/s':>14}  "
+    print(f"{'filter':>16}  {'R':>4}  {'steps':>6}  {'mean(r̂-r) m':>13} {'95% CI (seeds)':>20}  {'mean(zu-u) m/s':>14}  "
           f"{'mean(c-a) m/s²':>14}  {'rms(c-a)':>8}  {'2σ cover':>8}")
-    for R in [float(x) for x in args.R.split(",")]:
+    for filt, R in [(f, float(x)) for f in args.filters.split(",") for x in args.R.split(",")]:
         scn = base.with_overrides(**{"sensor.noise_var": R})
-        jobs = [(scn, s, args.filter) for s in seeds]
+        jobs = [(scn, s, filt) for s in seeds]
         if args.jobs > 1:
             with ProcessPoolExecutor(args.jobs) as pool:
                 res = list(pool.map(one, jobs))
@@ -86,7 +90,7 @@ def main() -> None:
         ec = np.concatenate([r[3] for r in res])
         cov = np.mean([r[4] for r in res])
         per = [float(np.mean(r[1])) for r in res if r[1].size]
-        print(f"{R:4.1f}  {er.size:6d}  {er.mean():+13.4f} {ci(per):>20}  {eu.mean():+14.4f}  "
+        print(f"{filt:>16}  {R:4.1f}  {er.size:6d}  {er.mean():+13.4f} {ci(per):>20}  {eu.mean():+14.4f}  "
               f"{ec.mean():+14.4f}  {math.sqrt(np.mean(ec ** 2)):8.4f}  {100 * cov:7.1f}%", flush=True)
 
 

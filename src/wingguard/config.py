@@ -242,6 +242,10 @@ class FilterConfig(_Section):
     singer_s_min: PosFloat = 0.3  # akf-singer: Q scale in steady flight (from benchmarks/akf_singer_study.py)
     speed_var: PosFloat = 0.01  # (m/s)^2, assumed variance of the radio-aided speed
     aid_timeout: PosFloat = 0.5  # s, radio data older than this is not used
+    # an echo timeout as the censored measurement "r > reach" (Tobit update, estimation/kf.py); off by
+    # default because the 8051 image does not implement it (mcu-image refuses it; docs/akf.md)
+    censor: bool = False
+    censor_dropout: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.02  # P(no echo | leader within reach)
 
 
 class GuardConfig(_Section):

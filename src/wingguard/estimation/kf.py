@@ -78,6 +78,17 @@ class KalmanFilter:
         Relative speed measurement variance, (m/s)^2.
     P0_diag : tuple
         Initial variances of u and a, set at the first measurement.
+    censor_reach : float or None
+        Ranger reach, m (the range at the echo timeout). When set, a step
+        flagged ``timeout`` is a censored measurement, "z > reach", and gets
+        the Tobit update of :meth:`_censored_update`; None treats a timeout
+        as no measurement (the paper's filter).
+    censor_half_tof : float
+        Half the echo timeout, s: the reach is referred to the trigger time
+        with the predicted range rate, like an echo (firmware.aids.refer_to_trigger).
+    censor_dropout : float
+        Probability that an echo is missing for another reason (dropout,
+        out of the cone) with the leader within reach.
     """
 
     name = "kf"
@@ -94,6 +105,9 @@ class KalmanFilter:
         use_speed: bool = False,
         R_u: float = 0.01,
         P0_diag: tuple[float, float] = (4.0, 4.0),
+        censor_reach: float | None = None,
+        censor_half_tof: float = 0.0,
+        censor_dropout: float = 0.02,
     ) -> None:
         Q = np.asarray(Q, dtype=float)
         if Q.shape != (3, 3):
@@ -109,6 +123,9 @@ class KalmanFilter:
         self.use_input = use_input
         self.use_speed = use_speed
         self.P0_diag = P0_diag
+        self.censor_reach = None if censor_reach is None else float(censor_reach)
+        self.censor_half_tof = float(censor_half_tof)
+        self.censor_dropout = float(censor_dropout)
         self.reset()
 
     # -- state ----------------------------------------------------------
@@ -123,6 +140,7 @@ class KalmanFilter:
         self.nis = math.nan  # last normalized innovation squared
         self.rejected = False  # last range measurement gated out
         self.rejects = 0  # total gated range measurements
+        self.censored = 0  # timeouts used as censored measurements
         self._consecutive = 0
         self.rejects_speed = 0  # total gated speed measurements
         self._consecutive_u = 0
@@ -160,7 +178,8 @@ class KalmanFilter:
         self.initialized = True
 
     # -- recursion --------------------------------------------------------
-    def step(self, z: float | None, c: float | None = None, zu: float | None = None) -> None:
+    def step(self, z: float | None, c: float | None = None, zu: float | None = None,
+             timeout: bool | None = None) -> None:
         """One cycle: predict, then update with whatever arrived.
 
         Parameters
@@ -172,6 +191,9 @@ class KalmanFilter:
             the prediction uses the previous step's value, held over the period.
         zu : float or None
             Measured relative speed, m/s (used if ``use_speed``).
+        timeout : bool or None
+            The echo wait ran to its timeout (used if ``censor_reach`` is
+            set); None means: whenever ``z`` is None.
         """
         c = c if (c is not None and self.use_input) else 0.0
         if not self.initialized:
@@ -204,10 +226,61 @@ class KalmanFilter:
                 k0, k1, k2 = p00 / S, p01 / S, p02 / S
                 self.x = [x0 + k0 * y, x1 + k1 * y, x2 + k2 * y]
                 self.P = _joseph(self.P, p00, p01, p02, S, k0, k1, k2)
+        elif self.censor_reach is not None and (timeout if timeout is not None else True):
+            self.rejected = False
+            self.nis = math.nan
+            updated = self._censored_update()
         if zu is not None and self.use_speed:
             self._speed_update(zu, self.R_u)
             updated = True
         self._after_update(updated)
+
+    def _censored_update(self) -> bool:
+        r"""Tobit update on an echo timeout: the measurement z = r + v exceeded the reach.
+
+        With the prior r ~ N(m, P00), c = P H' and S = P00 + R, s = sqrt(S),
+        the timeout is "z > b" (b the reach referred to the trigger) with
+        probability Q = 1 - Phi(alpha), alpha = (b - m)/s, or a dropout
+        (probability p) whatever the range. The posterior is the two-part
+        mixture of the prior (dropout) and the Gaussian conditioned on
+        z > b, moment-matched to one Gaussian:
+
+        .. math::
+
+            w = \frac{(1-p) Q}{p + (1-p) Q},\quad \lambda = \frac{\varphi(\alpha)}{Q},\quad
+            \ell = w \lambda,\qquad
+            x^+ = x + c \ell / s,\quad P^+ = P - c c^T \ell (\ell - \alpha) / S
+
+        (the truncated normal's mean m + s lambda and variance
+        S (1 - lambda (lambda - alpha)), mixed with the prior). Exactly the
+        first two moments of the true posterior (tested against numerical
+        integration); ignoring the timeout instead biases r-hat low near the
+        edge of reach, where the echoes that do come are the short ones.
+        Returns True if the state moved.
+        """
+        p00, p01, p02 = self.P[0], self.P[1], self.P[2]
+        S = p00 + self.R
+        s = math.sqrt(S)
+        b = self.censor_reach - self.x[1] * self.censor_half_tof
+        alpha = (b - self.x[0]) / s
+        Q = 0.5 * math.erfc(alpha / math.sqrt(2.0))
+        p = self.censor_dropout
+        den = p + (1.0 - p) * Q
+        if Q <= 0.0 or den <= 0.0:
+            return False
+        lam = math.exp(-0.5 * alpha * alpha) / (math.sqrt(2.0 * math.pi) * Q)
+        ell = (1.0 - p) * Q / den * lam
+        if not ell > 1e-12:
+            return False
+        self.censored += 1
+        g = ell / s
+        x0, x1, x2 = self.x
+        self.x = [x0 + p00 * g, x1 + p01 * g, x2 + p02 * g]
+        beta = ell * (ell - alpha) / S
+        q00, q01, q02, q11, q12, q22 = self.P
+        self.P = [q00 - beta * p00 * p00, q01 - beta * p00 * p01, q02 - beta * p00 * p02,
+                  q11 - beta * p01 * p01, q12 - beta * p01 * p02, q22 - beta * p02 * p02]
+        return True
 
     def predict(self, c: float = 0.0) -> None:
         """Time update with the known acceleration ``c`` (m/s^2) held over the period."""

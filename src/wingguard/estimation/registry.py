@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ..acoustics import speed_of_sound
 from ..config import Scenario
 from .akf import COUPLINGS, AdaptiveKalmanFilter, SingerAKF
 from .baselines import IMM, RawRange, SageHusaKF
@@ -12,7 +13,8 @@ __all__ = ["CAUSAL_ROWS", "ABLATION_ROWS", "make_estimator", "estimator_names", 
 
 CAUSAL_ROWS = ("raw", "kf-paper", "kf-tuned", "singer", "akf", "akf-radio", "imm", "sage-husa")
 ABLATION_ROWS = tuple(f"akf-{c}" for c in COUPLINGS) + (
-    "akf-qscale-raw", "akf-qscale-lambda1", "akf-qscale-full", "akf-radio-paperq", "kf-radio", "akf-singer")
+    "akf-qscale-raw", "akf-qscale-lambda1", "akf-qscale-full", "akf-radio-paperq", "kf-radio", "akf-singer",
+    "akf-tobit", "akf-radio-tobit")
 FINAL_COUPLING = "qscale"
 
 
@@ -40,6 +42,13 @@ def make_estimator(name: str, scn: Scenario, *, tuned_q: float | None = None):
     f = scn.filter
     T, R = scn.period, scn.filter_r
     common = dict(gate_prob=f.gate_prob)
+    # the echo timeout as a censored measurement (Tobit): on with filter.censor, always for the *-tobit rows
+    tobit = dict(censor_reach=0.5 * speed_of_sound(scn.sensor.air_temperature) * scn.sensor.echo_timeout,
+                 censor_half_tof=0.5 * scn.sensor.echo_timeout, censor_dropout=f.censor_dropout)
+    if f.censor:
+        common |= tobit
+    if name.endswith("-tobit"):
+        return make_estimator(name[: -len("-tobit")], scn.with_overrides(**{"filter.censor": True}), tuned_q=tuned_q)
     radio = dict(use_input=True, use_speed=True, R_u=f.speed_var)
     Qp = q_paper(f.q_diag)
     akf = dict(order=f.order, xi_min=f.xi_min, forgetting=f.forgetting,
@@ -78,8 +87,8 @@ def make_estimator(name: str, scn: Scenario, *, tuned_q: float | None = None):
     if name.startswith("akf-") and name[4:] in COUPLINGS:
         return AdaptiveKalmanFilter(T, Qp, R, coupling=name[4:], **akf, **common)
     if name == "imm":
-        lo = KalmanFilter(T, q_white_jerk(f.imm_q[0], T), R, **common)
-        hi = KalmanFilter(T, q_white_jerk(f.imm_q[1], T), R, **common)
+        lo = KalmanFilter(T, q_white_jerk(f.imm_q[0], T), R, gate_prob=f.gate_prob)  # no Tobit inside the mixture
+        hi = KalmanFilter(T, q_white_jerk(f.imm_q[1], T), R, gate_prob=f.gate_prob)
         p = f.imm_switch
         return IMM([lo, hi], [[1 - p, p], [p, 1 - p]])
     if name == "sage-husa":

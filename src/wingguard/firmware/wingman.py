@@ -199,7 +199,10 @@ class WingmanFirmware:
             prev, self._boot_z = self._boot_z, z
             if prev is None or abs(z - prev) > self._boot_tol:
                 z = None
-        f.step(z, c, zu)
+        if getattr(f, "censor_reach", None) is not None:  # filter.censor: a timeout is "beyond reach"
+            f.step(z, c, zu, timeout=echo.ticks is None)
+        else:
+            f.step(z, c, zu)
         if z is not None and not getattr(f, "rejected", False):
             self.last_range_t = t
         r, u, a = f.estimate if f.initialized else (math.nan, math.nan, math.nan)

@@ -131,6 +131,9 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
     if not isinstance(f, AdaptiveKalmanFilter) or not f._fast:
         raise UsageError(f"filter {filter_name!r} of scenario {scn.name!r} is not the default AKF hot path "
                          "(range-only layer, M = 3, smoothed detector, qscale): the C does not implement it")
+    if scn.filter.censor:
+        raise UsageError(f"scenario {scn.name!r}: filter.censor = true (the Tobit update of an echo timeout) is "
+                         "not in the 8051 image (no flash for the normal pdf/cdf; docs/akf.md): set it false")
     period_ms = Fraction(scn.period) * 1000
     if period_ms.denominator != 1 and abs(float(period_ms) - round(float(period_ms))) > 1e-9:
         raise UsageError(f"period {scn.period} s is not a whole number of milliseconds")
