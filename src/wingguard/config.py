@@ -113,6 +113,21 @@ class RobotConfig(_Section):
     position_noise_std: NonNegFloat = 0.5  # m, own localization (GNSS) noise
 
 
+class ImuConfig(_Section):
+    """The wingman's MPU-6050-class accelerometer along its forward axis (the `*-imu` filter rows).
+
+    Read once per cycle at the trigger as the mean of the samples over a short
+    window; white noise of the given density (datasheet: 400 ug/sqrt(Hz) =
+    3.9e-3 m/s^2/sqrt(Hz)) over ``window`` s, plus a bias drawn once per run
+    and then a random walk.
+    """
+
+    noise_density: Annotated[float, Field(ge=0.0, le=1.0)] = 3.9e-3  # m/s^2/sqrt(Hz)
+    window: Annotated[float, Field(gt=0.0, le=10.0)] = 0.02  # s averaged per reading
+    bias_std: Annotated[float, Field(ge=0.0, le=10.0)] = 0.05  # m/s^2, initial bias (after boot calibration)
+    bias_walk: Annotated[float, Field(ge=0.0, le=1.0)] = 1e-3  # m/s^2/sqrt(s), bias random walk
+
+
 class MotorConfig(_Section):
     """L298N H-bridge and DC gear motor."""
 
@@ -429,6 +444,7 @@ class Scenario(_Section):
     desired_separation: Annotated[float, Field(gt=0.0, le=1000.0)] = 15.0  # m
     runs: Annotated[int, Field(ge=1, le=100_000)] = 20  # default Monte Carlo runs
     robot: RobotConfig = RobotConfig()
+    imu: ImuConfig = ImuConfig()
     motor: MotorConfig = MotorConfig()
     leader: LeaderConfig = LeaderConfig()
     sensor: SensorConfig = SensorConfig()

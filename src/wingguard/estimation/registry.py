@@ -11,9 +11,9 @@ from .models import q_paper, q_white_jerk, singer
 
 __all__ = ["CAUSAL_ROWS", "ABLATION_ROWS", "make_estimator", "estimator_names", "UnknownEstimator"]
 
-CAUSAL_ROWS = ("raw", "kf-paper", "kf-tuned", "singer", "akf", "akf-radio", "imm", "sage-husa")
+CAUSAL_ROWS = ("raw", "kf-paper", "kf-tuned", "singer", "akf", "akf-singer", "akf-radio", "imm", "sage-husa")
 ABLATION_ROWS = tuple(f"akf-{c}" for c in COUPLINGS) + (
-    "akf-qscale-raw", "akf-qscale-lambda1", "akf-qscale-full", "akf-radio-paperq", "kf-radio", "akf-singer",
+    "akf-qscale-raw", "akf-qscale-lambda1", "akf-qscale-full", "akf-radio-paperq", "kf-radio",
     "akf-tobit", "akf-radio-tobit")
 FINAL_COUPLING = "qscale"
 

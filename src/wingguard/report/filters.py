@@ -8,7 +8,7 @@ consistency (NEES, NIS) against chi-square bounds.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import stats
@@ -171,7 +171,16 @@ def build_row(name: str, scn: Scenario, tuned_q: float, radio_q: float):
 
 
 def trace_row(name: str, scn: Scenario, s: Stream, tuned_q: float, radio_q: float) -> FilterTrace:
-    """Run one benchmark row over one stream."""
+    """Run one benchmark row over one stream.
+
+    ``<row>-imu`` is ``<row>`` fed the stream's ``c_imu`` (the own acceleration from the
+    accelerometer, scn.imu) in place of ``c``; all NaN on a stream without one.
+    """
+    if name.endswith("-imu"):
+        if s.c_imu is None:
+            n = len(s)
+            return FilterTrace(np.full((n, 3), np.nan), np.full((n, 3, 3), np.nan), np.full(n, np.nan))
+        return trace_row(name[: -len("-imu")], scn, replace(s, c=s.c_imu), tuned_q, radio_q)
     if name in ("reference", "reference-range"):
         kf = build_row("kf-radio" if name == "reference" else "kf-tuned", scn, tuned_q, radio_q)
         xs, Ps = rts_smooth(kf, s.z, s.c, s.zu)
@@ -240,14 +249,18 @@ class Benchmark:
         return out
 
 
-MAIN_ROWS = ("raw", "kf-paper", "kf-tuned", "singer", "akf", "akf-radio", "imm", "sage-husa", "reference-range", "reference")
+MAIN_ROWS = ("raw", "kf-paper", "kf-tuned", "singer", "akf", "akf-singer", "akf-radio", "akf-radio-imu", "kf-radio-imu",
+             "imm", "sage-husa", "reference-range", "reference")
 ROW_LABELS = {
     "raw": "Raw Ultrasonic Measurement",
     "kf-paper": "Standard KF (paper Q)",
     "kf-tuned": "Standard KF (tuned Q)",
     "singer": "Mean-reverting (Singer) KF, fixed",
-    "akf": "Adaptive KF (range only)",
+    "akf": "Adaptive KF (range only, paper's CA base)",
+    "akf-singer": "Adaptive KF (range only, Singer base)",
     "akf-radio": "Adaptive KF (radio-aided)",
+    "akf-radio-imu": "Adaptive KF (radio-aided + IMU)",
+    "kf-radio-imu": "KF, fixed Q (radio-aided + IMU)",
     "imm": "IMM (2 models)",
     "sage-husa": "Sage-Husa adaptive KF",
     "reference-range": "RTS smoother, range only (non-causal)",

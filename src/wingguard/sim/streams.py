@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..acoustics import range_from_echo
+from ..firmware import aids as _aids
 from ..config import Scenario
 from ..firmware.aids import own_motion, radio_aids, refer_to_trigger
 from ..radio.link import WingmanRadio
@@ -44,6 +45,7 @@ class Stream:
     c: np.ndarray  # m/s^2, known relative acceleration
     zu: np.ndarray  # m/s, radio-aided relative speed
     maneuver: np.ndarray  # leader maneuver flag (0 = cruise)
+    c_imu: np.ndarray | None = None  # m/s^2, c with the wingman's own term from its accelerometer (None: no IMU)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -59,6 +61,11 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
     tau, a_max = scn.robot.wheel_tau, scn.robot.max_wheel_accel
     cmd = 0.5 * (world.wingman.cmd_l + world.wingman.cmd_r)  # m/s, the targets acting until this read
     cols = {k: np.full(n, math.nan) for k in STREAM_COLUMNS}
+    c_imu = np.full(n, math.nan)
+    # the accelerometer (scn.imu) draws from its own generator, so adding it changed no other draw
+    imu, rng_imu = scn.imu, np.random.default_rng([seed, 0x494D55])
+    imu_sd = imu.noise_density / math.sqrt(2.0 * imu.window)  # m/s^2, mean of white noise over the window
+    bias = imu.bias_std * rng_imu.standard_normal()
     last = None
     for k in range(n):
         t = k * T
@@ -74,8 +81,14 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
         v_left, v_right = keeper.command(world)
         cmd = 0.5 * (v_left + v_right)
         px, py = world.position()
-        c, zu = radio_aids(last, t - last.t if last else math.inf, world.heading(), px, py, v_own, a_own,
+        hd = world.heading()
+        c, zu = radio_aids(last, t - last.t if last else math.inf, hd, px, py, v_own, a_own,
                            z if z is not None else scn.desired_separation, scn.filter.aid_timeout)
+        # the same c with the own term from the accelerometer (forward specific force on flat ground)
+        a_imu = world.wingman.accel()[0] + bias + imu_sd * rng_imu.standard_normal()
+        bias += imu.bias_walk * math.sqrt(T) * rng_imu.standard_normal()
+        c_imu[k] = _aids.radio_aids(last, t - last.t if last else math.inf, hd, px, py, v_own, a_imu,
+                                    z if z is not None else scn.desired_separation, scn.filter.aid_timeout)[0]
         if z is not None:
             # every filter shares this z, so it is referred back with the radio speed, not an estimate
             z = refer_to_trigger(z, world.last_echo_time, zu if zu is not None else 0.0)
@@ -88,7 +101,7 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
         world.set_wheel_speeds(v_left, v_right)
         world.advance(T)
     return Stream(scn.name, seed, T, cols["t"], cols["r_true"], cols["u_true"], cols["a_true"],
-                  cols["z"], cols["c"], cols["zu"], cols["maneuver"].astype(int))
+                  cols["z"], cols["c"], cols["zu"], cols["maneuver"].astype(int), c_imu)
 
 
 def load_stream(path: Path, name: str | None = None, seed: int = -1) -> Stream:
