@@ -100,7 +100,7 @@ def exp_lag(x: float) -> float:
 
 
 def own_motion(v_read: float, cmd: float, delay: float, tau: float, a_max: float) -> tuple[float, float]:
-    """The wingman's own forward speed (m/s) and acceleration (m/s^2) at the trigger time t_k.
+    r"""The wingman's own forward speed (m/s) and acceleration (m/s^2) at the trigger time t_k.
 
     The encoders are read ``delay`` s after the trigger (after the echo wait
     in the closed loop; 0 in the open-loop stream generator), and the mean
