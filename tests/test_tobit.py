@@ -58,3 +58,24 @@ def test_step_uses_the_timeout_flag_and_refers_the_reach_with_the_predicted_rate
     assert kf.censored == 0
     kf.step(None)  # default: a missing echo is a timeout
     assert kf.censored == 1
+
+
+def test_closed_loop_timeouts_no_longer_pull_the_range_low():
+    """Short version of benchmarks/steady_bias.py: R = 2 m², three 60 s runs of paper, steady formation."""
+    from wingguard.config import load_scenario
+    from wingguard.sim.runner import run_closed_loop
+
+    scn = load_scenario("paper").with_overrides(**{"sensor.noise_var": 2.0, "duration": 60.0})
+
+    def steady_bias(name, seed):
+        d = run_closed_loop(scn, seed, filter_name=name).data
+        man = d["maneuver"] != 0
+        recent = np.convolve(man.astype(float), np.ones(31), mode="full")[: len(man)] > 0  # 3 s tail
+        m = (d["mode"] == 0) & ~recent & (d["t"] >= 5.0) & np.isfinite(d["r_hat"])
+        return float(np.mean((d["r_hat"] - d["r_true"])[m]))
+
+    plain = [steady_bias("akf-radio", s) for s in range(3)]
+    tobit = [steady_bias("akf-radio-tobit", s) for s in range(3)]
+    assert np.mean(plain) < -0.1  # the bias issue 12 found: timeouts ignored, r-hat low at the edge of reach
+    assert np.mean(tobit) - np.mean(plain) > 0.1
+    assert abs(np.mean(tobit)) < abs(np.mean(plain)) / 2
