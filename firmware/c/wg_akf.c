@@ -117,14 +117,24 @@ void wg_akf_predict(void)
     p[5] = p[5] + s * WG_Q22;
 }
 
-/* Joseph form with H = e_col: c = P H' (column col of P), S = c_col + R, y the innovation:
- * x = x + K y, P = P - K c' - c K' + S K K'. */
-static void joseph(uint8_t col, float S, float y)
+/* One gated scalar update with H = e_col (the range, col 0, and the speed, col 1): y = z - x_col,
+ * S = P_col,col + R; gated out (returns 1) while y^2/S > gate, at most MAX_REJECTS in a row; else
+ * the Joseph form with c = P H' (column col of P): x = x + K y, P = P - K c' - c K' + S K K'.
+ * One routine for both, and no call below it: the stack stays as deep as with a separate Joseph. */
+static uint8_t gated_update(uint8_t col, float z, float R, WG_XDATA uint8_t *consecutive)
 {
     static WG_XDATA float c[3];
     static WG_XDATA float k[3];
-    float iS = 1.0f / S;
+    float y = z - F.x[col];
+    float S = F.p[SYM[4 * col]] + R;
+    float iS;
     uint8_t i, j, n;
+    if (y * y / S > WG_GATE && *consecutive < WG_MAX_REJECTS) {
+        (*consecutive)++;  /* gated out as an outlier */
+        return 1;
+    }
+    *consecutive = 0;
+    iS = 1.0f / S;
     for (i = 0; i < 3; i++) {
         c[i] = F.p[SYM[3 * col + i]];
         k[i] = c[i] * iS;
@@ -136,20 +146,6 @@ static void joseph(uint8_t col, float S, float y)
         j = J6[n];
         F.p[n] = F.p[n] - k[i] * c[j] - c[i] * k[j] + S * k[i] * k[j];
     }
-}
-
-/* y = z - x_col ; S = P_col,col + R ; gated out (returns 1) while y^2/S > gate, at most
- * MAX_REJECTS in a row; else the Joseph update. One copy for the range and the speed. */
-static uint8_t gated_update(uint8_t col, float z, float R, WG_XDATA uint8_t *consecutive)
-{
-    float y = z - F.x[col];
-    float S = F.p[SYM[4 * col]] + R;
-    if (y * y / S > WG_GATE && *consecutive < WG_MAX_REJECTS) {
-        (*consecutive)++;  /* gated out as an outlier */
-        return 1;
-    }
-    *consecutive = 0;
-    joseph(col, S, y);
     return 0;
 }
 
