@@ -40,13 +40,40 @@ void wg_fw_init(void)
     wg_out.u = 0.0f;
 }
 
+static WG_XDATA uint32_t own_ticks;    /* own_motion's echo time, Timer0 counts (0: the timeout) */
+
+/* firmware.aids.own_motion: own speed and acceleration at the trigger, the mean wheel speed read the
+ * echo time (or the timeout) after it, referred back through the lag under the targets in effect
+ * since the last read. A function of its own, without parameters: its temporaries are off the
+ * stack before the aids' deep float calls (wg_fw_cycle's frame lies under the echo ISR's pushes
+ * when the echo comes during the aids, and the stack has little to spare). */
+static void own_motion(void)
+{
+    float e, x, d, c;
+    c = 0.5f * (cmd_l + cmd_r);                 /* cmd */
+    e = 0.5f * wg_in.own_speed - c;             /* v_read - cmd */
+    x = WG_TIMEOUT_PER_TAU;                     /* tof / tau */
+    if (own_ticks)
+        x = (float)own_ticks * WG_TICK_PER_TAU;
+    d = x * x + 12.0f;
+    x = 6.0f * x;
+    e = e * ((d + x) / (d - x));                /* e^x: Pade (2,2), firmware.aids.exp_lag (no expf is linked) */
+    wg_in.own_speed = c + e;
+    e = e * -WG_INV_WHEEL_TAU;
+    if (e < -WG_MAX_WHEEL_ACCEL)
+        e = -WG_MAX_WHEEL_ACCEL;
+    if (e > WG_MAX_WHEEL_ACCEL)
+        e = WG_MAX_WHEEL_ACCEL;
+    wg_in.own_accel = e;
+}
+
 uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile __data uint8_t *abort)
 {
     uint8_t have_z, was_valid;
     float z, vl, vr, d;
     int16_t n;
 
-    /* 1. range_from_echo: r = c(T) n tick / 2 */
+    /* 1. range_from_echo: r = c(T) n tick / 2 (z below, after the encoders) */
     have_z = echo_ticks != 0 && echo_ticks <= WG_ECHO_MAX_COUNTS;
     /* 2. the leader state (newest accepted) */
     wg_in.flags = 0;
@@ -69,19 +96,10 @@ uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile
     wg_in.x = nav->x;
     wg_in.y = nav->y;
     wg_in.heading = nav->heading;
-    /* own speed and acceleration at the trigger (firmware.aids.OwnMotion): the mean wheel speed
-     * read the echo time (or the timeout) after it, referred back through the lag under the
-     * targets in effect since the last read */
-    d = 0.5f * (cmd_l + cmd_r);
-    vl = 0.5f * (vl + vr) - d;
-    vr = echo_ticks ? (float)echo_ticks * WG_TICK_PER_TAU : WG_TIMEOUT_PER_TAU;  /* x = tof / tau */
-    z = vr * vr + 12.0f;
-    vr = 6.0f * vr;
-    vl = vl * ((z + vr) / (z - vr));  /* e^x: Pade (2,2), firmware.aids.exp_lag (no expf is linked) */
-    wg_in.own_speed = d + vl;
-    vl = vl * -WG_INV_WHEEL_TAU;
-    wg_in.own_accel = vl < -WG_MAX_WHEEL_ACCEL ? -WG_MAX_WHEEL_ACCEL : (vl > WG_MAX_WHEEL_ACCEL ? WG_MAX_WHEEL_ACCEL : vl);
-    /* (step 1's range, computed here: z served as scratch above) */
+    wg_in.own_speed = vl + vr;  /* own_motion's input: twice the mean wheel speed read */
+    own_ticks = echo_ticks;
+    own_motion();
+    /* step 1's range */
     z = have_z ? (float)echo_ticks * WG_RANGE_PER_COUNT : 0.0f;
     was_valid = wg_out.valid;  /* the filter ran before this cycle */
     wg_in.r_aid = was_valid ? wg_out.r : z;
