@@ -4,7 +4,7 @@
  *
  *   1. z = range_from_echo(ticks)              (None when no echo / timed out)
  *   2. radio: the accepted leader state        (judged byte by byte, wg_xbee.c)
- *   3. encoders, heading, position; own_accel(cmd, v_l, v_r);
+ *   3. encoders, heading, position; own_motion(v, cmd, tof) -> own speed, accel at t;
  *      radio_aids(leader, age, ..., r_prev or z or 0) -> c, zu;
  *      z referred to the trigger (filter running) or the two-echo start-up check;
  *      filter step(z, c, zu)
@@ -40,9 +40,31 @@ void wg_fw_init(void)
     wg_out.u = 0.0f;
 }
 
-static float clamp_accel(float a)
+static WG_XDATA uint32_t own_ticks;    /* own_motion's echo time, Timer0 counts (0: the timeout) */
+
+/* firmware.aids.own_motion: own speed and acceleration at the trigger, the mean wheel speed read the
+ * echo time (or the timeout) after it, referred back through the lag under the targets in effect
+ * since the last read. A function of its own, without parameters: its temporaries are off the
+ * stack before the aids' deep float calls (wg_fw_cycle's frame lies under the echo ISR's pushes
+ * when the echo comes during the aids, and the stack has little to spare). */
+static void own_motion(void)
 {
-    return a < -WG_MAX_WHEEL_ACCEL ? -WG_MAX_WHEEL_ACCEL : (a > WG_MAX_WHEEL_ACCEL ? WG_MAX_WHEEL_ACCEL : a);
+    float e, x, d, c;
+    c = 0.5f * (cmd_l + cmd_r);                 /* cmd */
+    e = 0.5f * wg_in.own_speed - c;             /* v_read - cmd */
+    x = WG_TIMEOUT_PER_TAU;                     /* tof / tau */
+    if (own_ticks)
+        x = (float)own_ticks * WG_TICK_PER_TAU;
+    d = x * x + 12.0f;
+    x = 6.0f * x;
+    e = e * ((d + x) / (d - x));                /* e^x: Pade (2,2), firmware.aids.exp_lag (no expf is linked) */
+    wg_in.own_speed = c + e;
+    e = e * -WG_INV_WHEEL_TAU;
+    if (e < -WG_MAX_WHEEL_ACCEL)
+        e = -WG_MAX_WHEEL_ACCEL;
+    if (e > WG_MAX_WHEEL_ACCEL)
+        e = WG_MAX_WHEEL_ACCEL;
+    wg_in.own_accel = e;
 }
 
 uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile __data uint8_t *abort)
@@ -51,9 +73,8 @@ uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile
     float z, vl, vr, d;
     int16_t n;
 
-    /* 1. range_from_echo: r = c(T) n tick / 2 */
+    /* 1. range_from_echo: r = c(T) n tick / 2 (z below, after the encoders) */
     have_z = echo_ticks != 0 && echo_ticks <= WG_ECHO_MAX_COUNTS;
-    z = have_z ? (float)echo_ticks * WG_RANGE_PER_COUNT : 0.0f;
     /* 2. the leader state (newest accepted) */
     wg_in.flags = 0;
     if (wg_leader.valid) {
@@ -75,8 +96,11 @@ uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile
     wg_in.x = nav->x;
     wg_in.y = nav->y;
     wg_in.heading = nav->heading;
-    wg_in.own_speed = 0.5f * (vl + vr);
-    wg_in.own_accel = 0.5f * (clamp_accel((cmd_l - vl) * WG_INV_WHEEL_TAU) + clamp_accel((cmd_r - vr) * WG_INV_WHEEL_TAU));
+    wg_in.own_speed = vl + vr;  /* own_motion's input: twice the mean wheel speed read */
+    own_ticks = echo_ticks;
+    own_motion();
+    /* step 1's range */
+    z = have_z ? (float)echo_ticks * WG_RANGE_PER_COUNT : 0.0f;
     was_valid = wg_out.valid;  /* the filter ran before this cycle */
     wg_in.r_aid = was_valid ? wg_out.r : z;
     wg_aids();       /* radio aids c, zu and the bearing, on the chip */

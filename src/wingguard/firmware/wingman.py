@@ -31,7 +31,7 @@ from ..radio.link import WingmanRadio
 from ..radio.payload import PayloadError, encode_payload
 from ..radio.xbee import node_address
 from ..types import LeaderState, Mode
-from .aids import own_accel, radio_aids, radio_range, refer_to_trigger
+from .aids import own_motion, radio_aids, radio_range, refer_to_trigger
 from .ports import Clock, Motors, Navigation, RadioPort, RangeSensor
 
 __all__ = ["WingmanFirmware", "CycleLog", "InLoopFilterError", "INTENT_CODES"]
@@ -185,7 +185,10 @@ class WingmanFirmware:
                 self.echoes_refused += 1
         f = self.filter
         r_prev = f.estimate[0] if f.initialized else math.nan
-        c, zu = radio_aids(leader, age, heading, x, y, 0.5 * (vl + vr), own_accel(*self.cmd, vl, vr, self.robot.wheel_tau, self.robot.max_wheel_accel),
+        # own speed and acceleration referred from the read (after the echo wait) to the trigger t
+        v_own, a_own = own_motion(0.5 * (vl + vr), 0.5 * (self.cmd[0] + self.cmd[1]), tof, self.robot.wheel_tau,
+                                  self.robot.max_wheel_accel)
+        c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own,
                            r_prev if r_prev == r_prev else (z or 0.0), self.aid_timeout)
         if z is not None and f.initialized:
             u_prev = f.estimate[1]  # the estimate, not this cycle's raw radio speed (which may be wild)
@@ -196,7 +199,10 @@ class WingmanFirmware:
             prev, self._boot_z = self._boot_z, z
             if prev is None or abs(z - prev) > self._boot_tol:
                 z = None
-        f.step(z, c, zu)
+        if getattr(f, "censor_reach", None) is not None:  # filter.censor: a timeout is "beyond reach"
+            f.step(z, c, zu, timeout=echo.ticks is None)
+        else:
+            f.step(z, c, zu)
         if z is not None and not getattr(f, "rejected", False):
             self.last_range_t = t
         r, u, a = f.estimate if f.initialized else (math.nan, math.nan, math.nan)

@@ -131,6 +131,9 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
     if not isinstance(f, AdaptiveKalmanFilter) or not f._fast:
         raise UsageError(f"filter {filter_name!r} of scenario {scn.name!r} is not the default AKF hot path "
                          "(range-only layer, M = 3, smoothed detector, qscale): the C does not implement it")
+    if scn.filter.censor:
+        raise UsageError(f"scenario {scn.name!r}: filter.censor = true (the Tobit update of an echo timeout) is "
+                         "not in the 8051 image (no flash for the normal pdf/cdf; docs/akf.md): set it false")
     period_ms = Fraction(scn.period) * 1000
     if period_ms.denominator != 1 and abs(float(period_ms) - round(float(period_ms))) > 1e-9:
         raise UsageError(f"period {scn.period} s is not a whole number of milliseconds")
@@ -236,6 +239,9 @@ def _board_defines(scn: Scenario, clock: str) -> dict[str, str]:
         "WG_BOOT_TOL": _f32(4.0 * math.sqrt(scn.filter_r) + 0.5),
         "WG_ENC_SPEED_PER_COUNT": _f32(ENC_M_PER_COUNT / scn.period),
         "WG_INV_WHEEL_TAU": _f32(1.0 / scn.robot.wheel_tau),
+        # own_motion (firmware.aids) refers the encoders back over the echo time, in units of tau
+        "WG_TICK_PER_TAU": _f32(tick / scn.robot.wheel_tau),
+        "WG_TIMEOUT_PER_TAU": _f32(scn.sensor.echo_timeout / scn.robot.wheel_tau),
         "WG_MAX_WHEEL_ACCEL": _f32(scn.robot.max_wheel_accel),
         "WG_LEADER_ADDR64": ", ".join(f"0x{b:02X}" for b in LEADER_ADDR64.to_bytes(8, "big")),
         "WG_BAUD": str(scn.radio.baud),
