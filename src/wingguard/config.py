@@ -290,6 +290,9 @@ class ControlConfig(_Section):
     evade_heading_offset: Annotated[float, Field(ge=-math.pi / 2, le=math.pi / 2)] = 0.35  # rad, turn away from the leader's path
     evade_yaw_rate: PosFloat = 1.0  # rad/s
     failsafe_speed: NonNegFloat = 0.5  # m/s, slow-down target in failsafe
+    # RECOVER (docs/outage.md): closing speed on the radio range while the ranger has lost the leader; 0 = no
+    # recovery (FAILSAFE holds, as before)
+    recover_closing: Annotated[float, Field(ge=0.0, le=MAX_SPEED)] = 2.0  # m/s
 
 
 class FormationConfig(_Section):

@@ -76,6 +76,7 @@ class Mode(IntEnum):
     FORMATION = 0
     EVADE = 1
     FAILSAFE = 2
+    RECOVER = 3  # range lost, radio fresh: closing in slowly on the radio range until echoes return
 
 
 @dataclass(frozen=True, slots=True)

@@ -10,8 +10,17 @@ separation with the leader's broadcast speed as feed-forward,
 
 and steers towards the leader's broadcast position. The evasion uses the
 robot's full authority: brake at ``evade_decel`` to a stop and turn away
-from the leader by ``evade_heading_offset``. All three share one speed
+from the leader by ``evade_heading_offset``. All modes share one speed
 reference, so a mode switch never makes the speed command jump.
+
+FAILSAFE slows to ``failsafe_speed`` (docs/outage.md). RECOVER closes in on the radio range r_radio
+(the range was lost, the radio is fresh): the formation law on r_radio and
+the radio-aided u, its closing speed capped at ``recover_closing`` and at
+sqrt(2 formation_max_decel (r_radio - D)), so it can always stop closing
+by D with comfortable braking. Once the broadcast is older than the radio
+aid's timeout, the steering holds the line of sight of the last fresh fix
+instead of extrapolating a stale position (in an S-curve that extrapolation
+took the leader out of the ranger's cone).
 """
 
 from __future__ import annotations
@@ -46,8 +55,11 @@ class Autopilot:
         Initial speed reference, m/s.
     """
 
-    def __init__(self, cfg: ControlConfig, robot: RobotConfig, desired: float, T: float, v0: float) -> None:
+    def __init__(self, cfg: ControlConfig, robot: RobotConfig, desired: float, T: float, v0: float,
+                 fresh: float = math.inf) -> None:
         self.cfg = cfg
+        self.fresh = fresh  # s: a broadcast older than this is not extrapolated for steering (filter.aid_timeout)
+        self._los = math.nan  # rad, line of sight to the leader at the last fresh fix
         self.D = desired
         self.T = T
         self.v_max = robot.max_wheel_speed
@@ -67,10 +79,15 @@ class Autopilot:
                limit: float) -> float:
         if leader is None:
             return 0.0
-        lx = leader.x + leader.speed * math.cos(leader.heading) * age
-        ly = leader.y + leader.speed * math.sin(leader.heading) * age
-        err = wrap(math.atan2(ly - y, lx - x) - heading)
+        if age <= self.fresh or self._los != self._los:
+            lx = leader.x + leader.speed * math.cos(leader.heading) * age
+            ly = leader.y + leader.speed * math.sin(leader.heading) * age
+            err = wrap(math.atan2(ly - y, lx - x) - heading)
+        else:  # stale: hold the last fresh line of sight
+            err = wrap(self._los - heading)
         self._bearing_err += 0.4 * (err - self._bearing_err)  # ~0.25 s low-pass on position noise
+        if age <= self.fresh:
+            self._los = heading + self._bearing_err
         w = self.cfg.k_heading * self._bearing_err
         return limit if w > limit else (-limit if w < -limit else w)
 
@@ -114,13 +131,34 @@ class Autopilot:
         v = self._ramp(target, c.formation_max_accel, c.formation_max_decel)
         return v, self._steer(leader, age, x, y, heading, c.formation_max_yaw_rate)
 
+    def recover(self, radio_r: float, zu: float, leader: LeaderState | None, age: float, x: float, y: float,
+                heading: float) -> tuple[float, float]:
+        """(v, omega): close in on the radio range, at most ``recover_closing`` and never past D."""
+        c = self.cfg
+        v_lead = self.v_ref if leader is None else max(0.0, leader.speed + leader.accel_cmd * age)
+        e = radio_r - self.D
+        closing = math.sqrt(2.0 * c.formation_max_decel * e) if e > 0.0 else 0.0
+        if closing > c.recover_closing:
+            closing = c.recover_closing
+        law = c.kp_sep * e + c.kd_sep * (0.0 if zu != zu else zu)
+        # brake at least as hard as the leader does (its broadcast command), so the cap on closing holds
+        down = c.formation_max_decel
+        if leader is not None and -leader.accel_cmd > down:
+            down = -leader.accel_cmd if -leader.accel_cmd < c.evade_decel else c.evade_decel
+        v = self._ramp(v_lead + (law if law < closing else closing), c.formation_max_accel, down)
+        return v, self._steer(leader, age, x, y, heading, c.formation_max_yaw_rate)
+
     def command(self, mode: Mode, evasion_starts: bool, r_hat: float, u_hat: float, leader: LeaderState | None,
-                age: float, x: float, y: float, heading: float) -> tuple[float, float]:
-        """(v, omega) for the guard's mode; ``evasion_starts`` on the cycle EVADE was entered."""
+                age: float, x: float, y: float, heading: float, radio_r: float = math.nan,
+                zu: float = math.nan) -> tuple[float, float]:
+        """(v, omega) for the guard's mode; ``evasion_starts`` on the cycle EVADE was entered;
+        ``radio_r`` and ``zu`` (radio range and speed, NaN = none) steer RECOVER."""
         if mode == Mode.EVADE:
             if evasion_starts:
                 self.start_evasion(leader, age, x, y, heading)
             return self.evade(leader, age, x, y, heading)
         if mode == Mode.FORMATION:
             return self.formation(r_hat, u_hat, leader, age, x, y, heading)
+        if mode == Mode.RECOVER and radio_r == radio_r:
+            return self.recover(radio_r, zu, leader, age, x, y, heading)
         return self.failsafe(leader, age, x, y, heading)

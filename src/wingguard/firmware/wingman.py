@@ -5,7 +5,7 @@ Each cycle (period T):
 1. trigger the ranger and wait for the echo -> z_k (or none);
 2. read the XBee's UART -> the leader's state and intent (or none);
 3. estimator predict + update -> X = [r, u, a];
-4. collision logic -> FORMATION | EVADE | FAILSAFE;
+4. collision logic -> FORMATION | EVADE | FAILSAFE | RECOVER;
 5. autopilot -> (v, omega) -> left/right wheel speed targets;
 6. inverse motor map -> L298N duty per wheel;
 7. in a chain, a wingman with a follower broadcasts its own state and
@@ -37,7 +37,7 @@ from .ports import Clock, Motors, Navigation, RadioPort, RangeSensor
 __all__ = ["WingmanFirmware", "CycleLog", "InLoopFilterError", "INTENT_CODES"]
 
 # the maneuver flag of a wingman's broadcast: its guard mode (the leader's script uses 0..6)
-INTENT_CODES = {Mode.FORMATION: 0, Mode.EVADE: 8, Mode.FAILSAFE: 9}
+INTENT_CODES = {Mode.FORMATION: 0, Mode.EVADE: 8, Mode.FAILSAFE: 9, Mode.RECOVER: 10}
 
 
 class InLoopFilterError(ValueError):
@@ -108,9 +108,16 @@ class WingmanFirmware:
         self.robot = scn.robot
         self.motor = scn.motor
         self.aid_timeout = scn.filter.aid_timeout
-        self.guard = Guard(scn.guard, enabled=guard_enabled, evade_decel=scn.control.evade_decel)
+        # what an echo timeout says: nothing within this range in the cone
+        self.reach = 0.5 * speed_of_sound(self.temp) * self.echo_timeout  # m
+        self.guard = Guard(scn.guard, enabled=guard_enabled, evade_decel=scn.control.evade_decel,
+                           reach=self.reach, recover=scn.control.recover_closing > 0.0)
         self.autopilot = Autopilot(scn.control, scn.robot, scn.desired_separation, scn.period,
-                                   v0=scn.leader.cruise_speed)
+                                   v0=scn.leader.cruise_speed, fresh=scn.filter.aid_timeout)
+        self.timeouts = 0  # echo timeouts in a row
+        self.range_timeout = scn.guard.range_timeout  # s without an accepted echo: the track is lost
+        self._reacq_z = None  # m, the previous echo while the track is lost
+        self.reacquisitions = 0  # tracks restarted on two agreeing echoes after being lost
         self.agent, self.t_start = agent, t0
         self.radio = WingmanRadio(leader64=node_address(agent - 1))
         self.broadcasts = agent < scn.formation.wingmen
@@ -159,6 +166,7 @@ class WingmanFirmware:
         # 1. trigger and read the range (blocks for the echo)
         echo = self.sensor.ping()
         tof = echo.echo_time if echo.ticks is not None else self.echo_timeout
+        self.timeouts = self.timeouts + 1 if echo.ticks is None else 0
         t0 = self.clock.perf()
         z = range_from_echo(echo, self.temp)
         # 2. radio frames
@@ -179,7 +187,10 @@ class WingmanFirmware:
             if self._phase_tol < d < self.T - self._phase_tol:
                 self._delay, self.t_start, self._last_rephase = d, self.t_start + d, t
                 self.rephases += 1
-        if z is not None and self.check_crosstalk and leader is not None and age <= self.aid_timeout:
+        # while recovering, the radio range is the better estimate: an echo that disagrees with it (an outlier
+        # the filter's wide open gate would take) is refused the same way
+        check = self.check_crosstalk or self.guard.mode == Mode.RECOVER
+        if z is not None and check and leader is not None and age <= self.aid_timeout:
             if abs(z - radio_range(leader, age, x, y)) > self._xtalk_tol:
                 z = None
                 self.echoes_refused += 1
@@ -187,6 +198,20 @@ class WingmanFirmware:
         r_prev = f.estimate[0] if f.initialized else math.nan
         c, zu = radio_aids(leader, age, heading, x, y, 0.5 * (vl + vr), own_accel(*self.cmd, vl, vr, self.robot.wheel_tau, self.robot.max_wheel_accel),
                            r_prev if r_prev == r_prev else (z or 0.0), self.aid_timeout)
+        if f.initialized and t - self.last_range_t > self.range_timeout + 1e-6:
+            # the track is lost (no accepted echo for range_timeout): meanwhile the estimate drifted, and its
+            # variance may not say how far (the gate then refuses the true echoes); re-acquire as at start-up,
+            # on two echoes in a row that agree (and with the radio range, if fresh), and restart the filter
+            prev, self._reacq_z = self._reacq_z, z
+            if z is not None and prev is not None and abs(z - prev) <= self._boot_tol:
+                kept = {k: getattr(f, k) for k in ("rejects", "rejects_speed") if hasattr(f, k)}
+                f.reset()
+                for k, v in kept.items():
+                    setattr(f, k, v)  # the run's counters survive the restart
+                self.reacquisitions += 1
+                self._boot_z = prev  # the start-up rule below takes z: it agrees with the echo before
+            else:
+                z = None
         if z is not None and f.initialized:
             u_prev = f.estimate[1]  # the estimate, not this cycle's raw radio speed (which may be wild)
             z = refer_to_trigger(z, tof, u_prev)
@@ -205,16 +230,20 @@ class WingmanFirmware:
         ap = self.autopilot
         radio_age = age if leader is not None else t  # since boot when nothing was heard yet
         cov = self._cov() if f.initialized and self._need_cov else None
-        event = self.guard.update(t, r, u, a, var_r, t - self.last_range_t, radio_age, cov, 0.5 * (vl + vr))
+        v_own = 0.5 * (vl + vr)
+        radio_r = radio_range(leader, age, x, y) if leader is not None and age <= self.aid_timeout else math.nan
+        event = self.guard.update(t, r, u, a, var_r, t - self.last_range_t, radio_age, cov, v_own, radio_r,
+                                  self.timeouts)
         mode = self.guard.mode
         # 5. wheel speed targets
-        v, w = ap.command(mode, event is not None, r, u, leader, age, x, y, heading)
+        v, w = ap.command(mode, event is not None, r, u, leader, age, x, y, heading, radio_r,
+                          math.nan if zu is None else zu)
         v_l, v_r, d_l, d_r = mix(v, w, self.robot.wheel_base, self.robot.max_wheel_speed, self.motor)
         # 6. motor duty
         self.motors.set_duty(d_l, d_r)
         self.cmd = (v_l, v_r)
         if self.broadcasts:  # 7. own state and intent for the follower
-            self._broadcast(t + tof, x, y, heading, 0.5 * (vl + vr), v, mode)
+            self._broadcast(t + tof, x, y, heading, v_own, v, mode)
         compute = self.clock.perf() - t0
         if tof + compute > self.T:
             self.deadline_overruns += 1

@@ -18,6 +18,21 @@ The paper's rule, with DESIGN.md section 5's additions:
   silent for ``range_timeout``, the range variance exceeds ``var_bound``,
   or the radio has been silent for ``radio_timeout``; it clears when the
   cause does. EVADE always wins over FAILSAFE.
+* RECOVER (docs/outage.md) when the range is lost (no range for
+  ``range_timeout``, or its variance above ``var_bound``) but the radio is
+  fresh and gives a radio range (the distance between the predecessor's
+  broadcast position and the own fix): the autopilot closes in slowly on
+  that range until echoes return (RECOVER -> FORMATION), never closer than
+  the desired separation; RECOVER -> EVADE when the radio range, carried
+  over ``horizon`` at the closing rate u_hat (radio-aided), reaches
+  r_warn (r_hat is not used while the track is lost: nothing measured it;
+  the same rule applies in any mode then, and EVADE is released on the
+  radio range too); RECOVER -> FAILSAFE when the radio goes silent too (then the
+  wingman holds: slows to the failsafe speed, heading held).
+* An echo timeout is information: the leader is beyond the ranger's reach
+  or not in its cone. Outside FORMATION, after ``CENSOR_PINGS`` timeouts in
+  a row the triggers see max(r_hat, reach): a predicted range that drifted
+  below the reach while nothing answers inside it is not evaded from.
 
 Every transition is returned as an :class:`Event` with time, r_hat, u_hat
 and the reason, for the run's event log.
@@ -37,6 +52,9 @@ __all__ = ["Guard", "Event", "stopping_minimum", "breach_probability"]
 # Cycle times are k*T in binary floating point: 2.3 - 1.3 is 0.9999999999999998, so a 1 s dwell
 # would end a cycle late at some start cycles. Durations compare with this slack (well under T).
 TIME_EPS = 1e-6  # s
+# echo timeouts in a row that say "nothing within reach in the cone" (a dropout is 2% of pings: three in a
+# row with the leader in reach and in the cone is 8e-6); outside FORMATION the triggers then see r >= reach
+CENSOR_PINGS = 3
 
 
 def stopping_minimum(r: float, u: float, a: float, v_own: float, decel: float,
@@ -125,11 +143,20 @@ class Guard:
         The evasion's braking authority (control.evade_decel), m/s^2; the
         probabilistic trigger counts on ``stop_share`` of it and, without
         it, falls back to r_hat <= r_warn.
+    reach : float, optional
+        The ranger's reach (its echo timeout as a range), m: what an echo
+        timeout says (module docstring). inf: timeouts say nothing.
+    recover : bool
+        Enter RECOVER when the range is lost and a radio range is there
+        (False: FAILSAFE holds, as before).
     """
 
-    def __init__(self, cfg: GuardConfig, enabled: bool = True, evade_decel: float | None = None) -> None:
+    def __init__(self, cfg: GuardConfig, enabled: bool = True, evade_decel: float | None = None,
+                 reach: float = math.inf, recover: bool = True) -> None:
         self.cfg = cfg
         self.enabled = enabled
+        self.reach = reach  # m, farthest range the ranger reports (its echo timeout); inf = no censoring
+        self.recover = recover  # RECOVER on the radio range (control.recover_closing > 0)
         self.stop_decel = None if evade_decel is None else cfg.stop_share * evade_decel  # m/s^2
         self.mode = Mode.FORMATION
         self.entered = 0.0  # s, time the current mode was entered
@@ -163,8 +190,18 @@ class Guard:
         return ""
 
     def _trigger(self, t, r: float, u: float, a: float, var_r: float, cov=None, v_own: float = math.nan,
-                 radio_age: float = 0.0) -> str:
+                 radio_age: float = 0.0, radio_r: float = math.nan, censored: bool = False,
+                 by_radio: bool = False) -> str:
         c = self.cfg
+        if by_radio:
+            # r_hat has no range behind it: the radio range and the radio-aided rate decide, over the horizon
+            # (the recovery may close at up to the wheels' limit when the leader brakes)
+            r_pred = radio_r + (u if u < 0.0 else 0.0) * c.horizon
+            if r_pred <= c.r_warn:
+                return f"closing on radio range {radio_r:.2f} m: {r_pred:.2f} m in {c.horizon:g} s <= r_warn {c.r_warn:g} m"
+            return ""
+        if censored and r < self.reach:
+            r = self.reach  # nothing answered inside the reach: the range is at least that (or not in the cone)
         if (c.trigger == "probabilistic" and cov is not None and self.stop_decel is not None
                 and u == u and a == a and v_own == v_own):
             # a track is confirmed before it alerts (the filter's start-up covariance is its prior, not news,
@@ -194,7 +231,8 @@ class Guard:
         return ""
 
     def update(self, t: float, r: float, u: float, a: float, var_r: float,
-               range_age: float, radio_age: float, cov=None, v_own: float = math.nan) -> Event | None:
+               range_age: float, radio_age: float, cov=None, v_own: float = math.nan,
+               radio_r: float = math.nan, timeouts: int = 0) -> Event | None:
         """Advance one cycle; returns the transition made, if any.
 
         Parameters
@@ -213,6 +251,11 @@ class Guard:
             The wingman's own speed from odometry, m/s (probabilistic trigger).
             Without ``cov``, ``v_own`` or a rate estimate the probabilistic
             trigger falls back to r_hat <= r_warn.
+        radio_r : float, optional
+            Range from the predecessor's fresh radio position fix and the own
+            fix, m (NaN: none fresh): what RECOVER closes in on.
+        timeouts : int
+            Echo timeouts in a row, this cycle's ping included.
         """
         c = self.cfg
         mode = self.mode
@@ -226,26 +269,40 @@ class Guard:
         elif mode == Mode.EVADE:
             # without a rate estimate (the raw row) the release rests on r alone
             r_rel = c.r_warn + c.release_margin
-            if not (t - self.entered >= c.min_dwell - TIME_EPS and r > r_rel and (u != u or u >= c.release_rate)):
+            # the track lost (nothing measured r_hat for range_timeout): a fresh radio range decides instead
+            by_radio = radio_r == radio_r and range_age > c.range_timeout + TIME_EPS
+            rr = radio_r if by_radio else r
+            if not (t - self.entered >= c.min_dwell - TIME_EPS and rr > r_rel and (u != u or u >= c.release_rate)):
                 return None
-            new, reason = Mode.FORMATION, f"r_hat > {r_rel:g} m and u_hat >= {c.release_rate:g} m/s"
+            new, reason = Mode.FORMATION, (f"radio range {rr:.1f} m > {r_rel:g} m and u_hat >= {c.release_rate:g} m/s"
+                                           if by_radio else f"r_hat > {r_rel:g} m and u_hat >= {c.release_rate:g} m/s")
         else:
-            trig = self._trigger(t, r, u, a, var_r, cov, v_own, radio_age) if self.enabled else ""
+            lost = range_age > c.range_timeout + TIME_EPS or var_r > c.var_bound  # the track is lost
+            censored = timeouts >= CENSOR_PINGS and (lost or mode != Mode.FORMATION)
+            by_radio = lost and radio_r == radio_r
+            trig = (self._trigger(t, r, u, a, var_r, cov, v_own, radio_age, radio_r, censored, by_radio)
+                    if self.enabled else "")
             cause = "" if trig else self._failsafe_cause(var_r, range_age, radio_age)
+            range_lost = cause.startswith(("no range", "range variance"))
             if trig:
                 new, reason = Mode.EVADE, trig
-            elif cause and mode == Mode.FAILSAFE:
-                self.cause = cause  # still failing safe, perhaps for another reason
-                return None
             elif cause:
-                new, reason = Mode.FAILSAFE, cause
+                # the range is lost but the radio is fresh: close in on the radio range
+                target = (Mode.RECOVER if self.recover and range_lost and radio_r == radio_r
+                          and radio_age <= c.radio_timeout + TIME_EPS else Mode.FAILSAFE)
                 self.cause = cause
+                if target == mode:
+                    return None  # still failing safe (or recovering), perhaps for another reason
+                new = target
+                reason = f"recovering on radio range {radio_r:.1f} m ({cause})" if new == Mode.RECOVER else cause
+            elif mode == Mode.RECOVER:
+                new, reason = Mode.FORMATION, f"echoes back: r_hat {r:.1f} m, radio range {radio_r:.1f} m"
             elif mode == Mode.FAILSAFE:
                 new, reason = Mode.FORMATION, f"failsafe cleared (was: {self.cause})"
             else:
                 return None
         ev = Event(t, r, u, mode, new, reason)
         self.mode, self.entered = new, t
-        if new != Mode.FAILSAFE:
+        if new not in (Mode.FAILSAFE, Mode.RECOVER):
             self.cause = ""
         return ev

@@ -34,6 +34,7 @@ __all__ = ["EVENT_CODES", "reference_run", "event_code"]
 EVENT_CODES = (
     ("r_hat <= r_warn", 1), ("predicted r", 2), ("r_hat > ", 3), ("no range estimate", 4),
     ("no range for", 5), ("range variance", 6), ("no radio for", 7), ("failsafe cleared", 8),
+    ("recovering on radio range", 9), ("echoes back", 10), ("closing on radio range", 11), ("radio range", 12),
 )
 
 

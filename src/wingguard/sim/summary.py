@@ -16,7 +16,8 @@ import numpy as np
 from ..types import Mode
 from .loop import RunRecord
 
-__all__ = ["summarize", "host_timing", "mode_spans", "HOST_TIMING_KEYS", "HOST_TIMING_LINK_KEYS"]
+__all__ = ["summarize", "host_timing", "mode_spans", "formation_regained", "radio_return", "HOST_TIMING_KEYS",
+           "HOST_TIMING_LINK_KEYS"]
 
 # run statistics measured on the host's wall clock: host_timing.json, never summary.json
 HOST_TIMING_KEYS = ("deadline_overruns",)
@@ -57,7 +58,7 @@ def _link(d: dict, scn, T: float, warmup: float) -> dict:
     form = (mode == int(Mode.FORMATION))
     form[:k0] = False
     below = r < g.r_safe
-    return {
+    out = {
         "min_separation": _f(float(np.min(r))) if r.size else None,
         "breaches": int(below.sum()),
         "first_breach": float(d["t"][np.argmax(below)]) if below.any() else None,
@@ -74,6 +75,52 @@ def _link(d: dict, scn, T: float, warmup: float) -> dict:
         "echo_dropouts": int(np.isnan(d["z"]).sum()),
         "peak_spacing_error": _f(float(np.max(np.abs(r[k0:] - scn.desired_separation)))) if r.size > k0 else None,
     }
+    rec_spans = mode_spans(mode, Mode.RECOVER)
+    out["recoveries"] = len(rec_spans)
+    out["time_in_recover"] = round(sum(b - a for a, b in rec_spans) * T, 3)
+    t_ret = radio_return(scn)
+    if t_ret is not None:  # only a scenario with an outage has the key
+        out["formation_regained_s"] = formation_regained(d["t"], r, mode, d.get("maneuver"), scn.desired_separation,
+                                                          t_ret, T)
+    return out
+
+
+# formation_regained_s: back within this of the desired separation, and held there for REGAIN_HOLD s
+REGAIN_BAND = 2.0  # m
+REGAIN_HOLD = 5.0  # s, cut short by the run's end, an evasion's start or the start of a leader manoeuvre
+
+
+def radio_return(scn) -> float | None:
+    """s, the end of the scenario's last radio outage (None: the scenario has none)."""
+    outages = scn.radio.outages
+    return max(a + b for a, b in outages) if outages else None
+
+
+def formation_regained(t: np.ndarray, r: np.ndarray, mode: np.ndarray, maneuver: np.ndarray | None, D: float,
+                       t_ret: float, T: float) -> float | None:
+    """s from the radio's return ``t_ret`` to the first cycle from which |r - D| <= REGAIN_BAND holds for
+    REGAIN_HOLD s, or until the run ends, an evasion starts or the leader starts a manoeuvre (a brake the
+    guard answers is not a formation lost), whichever is first; None if never (or the outage outlasts the run)."""
+    n = len(t)
+    k0 = int(np.searchsorted(t, t_ret - 1e-9))
+    if k0 >= n:
+        return None
+    ok = np.abs(r - D) <= REGAIN_BAND
+    ev = mode == int(Mode.EVADE)
+    cut = np.zeros(n, bool)
+    cut[1:] = ev[1:] & ~ev[:-1]
+    if maneuver is not None:
+        busy = np.asarray(maneuver) != 0
+        cut[1:] |= busy[1:] & ~busy[:-1]
+    hold = int(round(REGAIN_HOLD / T))
+    for k in np.flatnonzero(ok[k0:]) + k0:
+        end = min(n, k + hold)
+        starts = np.flatnonzero(cut[k + 1:end])
+        if starts.size:
+            end = k + 1 + int(starts[0])
+        if ok[k:end].all():
+            return round(max(0.0, float(t[k]) - t_ret), 3)
+    return None
 
 
 def string_gain(pairs: list[dict]) -> float | None:
