@@ -94,14 +94,14 @@ def _leader(speed=2.0, accel=0.0):
 
 
 def test_recover_law_caps_closing_by_hand():
-    """v* = v_L + min(kp e + kd zu, recover_closing, sqrt(2 formation_max_decel e)), e = r_radio - D (0 if e <= 0)."""
+    """v* = v_L + min(kp e + kd zu, recover_closing), e = r_radio - D."""
     cfg = ControlConfig(recover_closing=2.0, kp_sep=0.4, kd_sep=0.8, formation_max_accel=100.0,
                         formation_max_decel=0.3)
     robot = RobotConfig(max_wheel_speed=30.0)
     cases = [  # (r_radio, zu, v): by hand, v_L = 2 m/s, D = 15 m, from v_ref = 2 m/s
-        (25.0, 0.0, 4.0),  # law 4.0, sqrt(6) = 2.449, cap 2.0 -> 2 + 2
-        (19.0, 0.0, 2.0 + math.sqrt(2.4)),  # law 1.6 > sqrt(2 * 0.3 * 4) = 1.549
-        (17.0, 0.0, 2.8),  # law 0.8 < sqrt(1.2) = 1.095
+        (25.0, 0.0, 4.0),  # law 4.0, capped at 2.0
+        (19.0, 0.0, 3.6),  # law 1.6
+        (19.0, -1.5, 2.4),  # law 1.6 - 1.2
         (17.0, -1.0, 2.0),  # law 0.8 - 0.8 = 0
         (14.0, 0.0, 2.0 - 0.03),  # inside D: target 1.6, braking limited to 0.3 m/s^2 over 0.1 s
     ]
@@ -125,9 +125,11 @@ def test_stale_steering_holds_the_last_line_of_sight():
     ap = Autopilot(ControlConfig(), RobotConfig(), 15.0, 0.1, v0=2.0, fresh=0.5)
     ld = LeaderState(0.0, 10.0, 10.0, 0.0, 2.0, 0.0, 0, 0)  # 45 deg to the left of the origin
     for _ in range(60):
+        ap.bearing(ld, 0.0, 0.0, 0.0, 0.0)
         ap._steer(ld, 0.0, 0.0, 0.0, 0.0, 1.0)
     assert ap._los == pytest.approx(math.pi / 4, abs=1e-6)
     # 20 s later the stale broadcast, extrapolated, would point at (50, 10); the hold keeps 45 deg
+    ap.bearing(ld, 20.0, 0.0, 0.0, 0.0)
     w = ap._steer(ld, 20.0, 0.0, 0.0, 0.0, 1.0)
     assert w == pytest.approx(ap.cfg.k_heading * math.pi / 4, rel=1e-6)
 

@@ -43,6 +43,7 @@
 #define WG_FORMATION 0
 #define WG_EVADE 1
 #define WG_FAILSAFE 2
+#define WG_RECOVER 3  /* range lost, radio fresh: closing in on the radio range (docs/outage.md) */
 
 /* ---- guard events: the transition made this cycle, and why ------------- */
 #define WG_EV_NONE 0
@@ -54,6 +55,11 @@
 #define WG_EV_FS_VARIANCE 6       /* -> FAILSAFE: var_r > var_bound */
 #define WG_EV_FS_NO_RADIO 7       /* -> FAILSAFE: radio_timeout */
 #define WG_EV_FS_CLEARED 8        /* FAILSAFE -> FORMATION */
+#define WG_EV_RECOVER 9           /* -> RECOVER: recovering on radio range */
+#define WG_EV_ECHOES_BACK 10      /* RECOVER -> FORMATION */
+#define WG_EV_EVADE_RADIO 11      /* closing on radio range: predicted <= r_warn (track lost) */
+#define WG_EV_RELEASE_RADIO 12    /* EVADE -> FORMATION on the radio range (track lost) */
+#define WG_CENSOR_PINGS 3         /* pings in a row without an echo taken: nothing confirmed within reach */
 
 /* ---- input flags --------------------------------------------------------- */
 #define WG_IN_Z 0x01       /* a range measurement arrived this cycle */
@@ -145,16 +151,20 @@ void wg_akf_variances(float *var_u, float *var_a);
 float wg_akf_q_scale(void);
 
 void wg_guard_init(void);
+/* also reads wg_radio_r (valid if wg_out.aid_fresh) and wg_timeouts */
 uint8_t wg_guard_update(uint32_t t_ms, uint8_t valid, float r, float u, float a, float var_r,
                         uint32_t range_age_ms, int32_t radio_age_ms);
 uint8_t wg_guard_mode(void);
 
 void wg_ap_init(void);
-void wg_ap_bearing(uint8_t leader, float age);
-void wg_ap_formation(float r, float u, uint8_t leader, float age, float *v, float *w);
-void wg_ap_start_evasion(uint8_t leader);
-void wg_ap_evade(uint8_t leader, float *v, float *w);
-void wg_ap_failsafe(uint8_t leader, float *v, float *w);
+void wg_ap_bearing(uint8_t leader);
+void wg_ap_command(uint8_t mode, uint8_t ev, uint8_t leader, float age);  /* -> wg_out.v, wg_out.w */
+uint8_t wg_track_lost(void);  /* filter running, no accepted range for range_timeout */
+
+/* this cycle's line of sight from the radio aids (wg_aids.c): bearing and squared distance to the
+ * predecessor's extrapolated position, valid if wg_out.aid_fresh; wg_radio_r is its root (wg_ap_bearing) */
+extern WG_XDATA float wg_beta, wg_d2, wg_radio_r;
+extern WG_XDATA uint8_t wg_timeouts;  /* pings in a row without an echo for the filter (wg_cycle.c) */
 
 uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu);
 

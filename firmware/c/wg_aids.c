@@ -12,9 +12,11 @@
 #include <math.h>
 #include "wg.h"
 
+WG_XDATA float wg_beta, wg_d2;  /* line of sight, shared with the autopilot's bearing (wg_control.c) */
+
 uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
 {
-    float age, vl, h, ch, sh, dx, dy, beta, cl, sl, cw, sw, vt, geo;
+    float age, vl, h, ch, sh, dx, dy, cl, sl, cw, sw, vt, geo;
     if (!leader || age_ms > WG_AID_TIMEOUT_MS) {
         *c = -wg_in.own_accel;
         return 0;
@@ -28,11 +30,12 @@ uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
     sh = sinf(h);
     dx = wg_in.lx + wg_in.lspeed * ch * age - wg_in.x;
     dy = wg_in.ly + wg_in.lspeed * sh * age - wg_in.y;
-    beta = dx * dx + dy * dy > 1.0f ? atan2f(dy, dx) : wg_in.heading;
-    cl = cosf(h - beta);
-    sl = sinf(h - beta);
-    cw = cosf(wg_in.heading - beta);
-    sw = sinf(wg_in.heading - beta);
+    wg_d2 = dx * dx + dy * dy;
+    wg_beta = wg_d2 > 1.0f ? atan2f(dy, dx) : wg_in.heading;
+    cl = cosf(h - wg_beta);
+    sl = sinf(h - wg_beta);
+    cw = cosf(wg_in.heading - wg_beta);
+    sw = sinf(wg_in.heading - wg_beta);
     *zu = vl * cl - wg_in.own_speed * cw;
     vt = vl * sl - wg_in.own_speed * sw;
     geo = wg_in.r_aid > 1.0f ? vt * vt / wg_in.r_aid : 0.0f;

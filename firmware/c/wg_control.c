@@ -9,33 +9,57 @@
  *   d = sign(v) min(1, (|v| / k_v + V_dead) / (V_supply - V_drop))
  */
 #include <math.h>
+#include <string.h>
 #include "wg.h"
 
 #define WG_PI 3.14159265f
 #define WG_TWO_PI 6.28318531f
-#define WG_INV_TWO_PI 0.159154943f
 
-static WG_XDATA float v_ref;          /* m/s, shared speed reference */
-static WG_XDATA float evade_heading;  /* rad */
-static WG_XDATA float bearing_err;    /* rad, low-passed bearing error to the leader */
-static WG_XDATA float bearing_now;    /* rad, this cycle's bearing error (wg_ap_bearing) */
+static WG_XDATA struct {
+    float v_ref;          /* m/s, shared speed reference */
+    float evade_heading;  /* rad */
+    float bearing_err;    /* rad, low-passed bearing error to the leader */
+    float bearing_now;    /* rad, this cycle's bearing error (wg_ap_bearing) */
+    float los;            /* rad, line of sight at the last fresh fix */
+    uint8_t have_los;
+} ap, s_ap;  /* s_ap: the copy for the compute-ahead of the no-echo branch (wg_main.c) */
+#define v_ref ap.v_ref
+#define evade_heading ap.evade_heading
+#define bearing_err ap.bearing_err
+#define bearing_now ap.bearing_now
+#define los ap.los
+#define have_los ap.have_los
+WG_XDATA float wg_radio_r;            /* m, radio range, valid if wg_out.aid_fresh */
 
 void wg_ap_init(void)
 {
-    v_ref = WG_V0;
-    evade_heading = 0.0f;
-    bearing_err = 0.0f;
-    bearing_now = 0.0f;
+    v_ref = WG_V0;  /* the rest is zero from the C start-up (crtxclear); wg_init runs once after reset */
 }
 
-/* Angle wrapped to [-pi, pi) (Python: (a + pi) % (2 pi) - pi, floor modulo). */
+/* Angle wrapped to [-pi, pi) (Python: (a + pi) % (2 pi) - pi; here by steps of 2 pi, without floorf:
+ * the angles it gets are differences of two wrapped ones, within one turn of the range) */
 float wg_wrap(float angle)
 {
-    float x = angle + WG_PI;
-    x = x - WG_TWO_PI * floorf(x * WG_INV_TWO_PI);
-    if (x >= WG_TWO_PI)  /* rounding at the upper edge */
-        x -= WG_TWO_PI;
-    return x - WG_PI;
+    while (angle >= WG_PI)
+        angle -= WG_TWO_PI;
+    while (angle < -WG_PI)
+        angle += WG_TWO_PI;
+    return angle;
+}
+
+/* square root by Newton's method from the halved exponent (3 steps reach float32 precision): libm's
+ * sqrtf would cost 0.9 KB of flash */
+static float root(float x)
+{
+    union { float f; uint32_t u; } g;
+    uint8_t i;
+    if (x <= 0.0f)
+        return 0.0f;
+    g.f = x;
+    g.u = (g.u >> 1) + 0x1FC00000UL;
+    for (i = 0; i < 3; i++)
+        g.f = 0.5f * (g.f + x / g.f);
+    return g.f;
 }
 
 static float clampf(float v, float lo, float hi)
@@ -52,18 +76,21 @@ static float ramp(float target, float up_T, float down_T)
     return v_ref;
 }
 
-/* Bearing from own position fix to the leader's extrapolated position, minus own
- * heading. It needs no range estimate, so the cyclic executive computes it during
- * the echo wait, once per cycle (the Python recomputes the same value in _steer
- * and start_evasion). */
-void wg_ap_bearing(uint8_t leader, float age)
+/* This cycle's bearing error to the leader (Autopilot.bearing), once per cycle during the echo wait.
+ * Fresh broadcast: the radio aids' line of sight (0 within 1 m) minus own heading, kept as los, and
+ * the radio range; stale: the kept line of sight minus the heading (0 if there never was one). */
+void wg_ap_bearing(uint8_t leader)
 {
-    float lx, ly;
     if (!leader)
         return;
-    lx = wg_in.lx + wg_in.lspeed * cosf(wg_in.lheading) * age;
-    ly = wg_in.ly + wg_in.lspeed * sinf(wg_in.lheading) * age;
-    bearing_now = wg_wrap(atan2f(ly - wg_in.y, lx - wg_in.x) - wg_in.heading);
+    if (wg_out.aid_fresh) {
+        bearing_now = wg_d2 > 1.0f ? wg_wrap(wg_beta - wg_in.heading) : 0.0f;
+        los = wg_in.heading + bearing_now;
+        have_los = 1;
+        wg_radio_r = root(wg_d2);
+    } else {
+        bearing_now = have_los ? wg_wrap(los - wg_in.heading) : 0.0f;
+    }
 }
 
 static float steer(uint8_t leader, float limit)
@@ -74,44 +101,57 @@ static float steer(uint8_t leader, float limit)
     return clampf(WG_K_HEADING * bearing_err, -limit, limit);
 }
 
-void wg_ap_formation(float r, float u, uint8_t leader, float age, float *v, float *w)
+static float lead_speed(uint8_t leader, float age)
 {
-    float v_lead, target;
+    float v_lead = v_ref;
     if (leader) {
         v_lead = wg_in.lspeed + wg_in.laccel * age;
         if (v_lead < 0.0f)
             v_lead = 0.0f;
+    }
+    return v_lead;
+}
+
+/* Autopilot.command: (v, omega) for the guard's mode into wg_out.v, wg_out.w; ev != 0 on the cycle
+ * the mode was entered.
+ *   FORMATION  v* = v_L + kp (r_hat - D) + kd u_hat, comfortable braking
+ *   RECOVER    the same on the radio range and the radio speed (if the radio is fresh, else as
+ *              FAILSAFE), the closing term capped at recover_closing, braking at least as hard as
+ *              the leader's broadcast command and at most the evasion's authority
+ *   FAILSAFE   slow to failsafe_speed
+ *   EVADE      brake at full authority turning to the evasion heading; once stopped, point the
+ *              ranger at the leader again */
+void wg_ap_command(uint8_t mode, uint8_t ev, uint8_t leader, float age)
+{
+    float target, law, r = wg_out.r, u = wg_out.u, down_T = WG_FM_DECEL_T;
+    uint8_t recover = mode == WG_RECOVER && wg_out.aid_fresh;
+    if (mode == WG_EVADE) {
+        if (ev && leader)
+            evade_heading = wg_in.heading + (bearing_now < 0.0f ? WG_EVADE_OFFSET : -WG_EVADE_OFFSET);
+        else if (ev)
+            evade_heading = wg_in.heading + WG_EVADE_OFFSET;
+        wg_out.v = ramp(0.0f, 0.0f, WG_EVADE_DECEL_T);
+        if (wg_out.v != 0.0f || !leader) {
+            wg_out.w = clampf(2.0f * wg_wrap(evade_heading - wg_in.heading), -WG_EVADE_YAW_RATE, WG_EVADE_YAW_RATE);
+            return;
+        }
     } else {
-        v_lead = v_ref;
+        if (recover) {
+            r = wg_radio_r;
+            u = (wg_in.flags & WG_IN_ZU) ? wg_in.zu : 0.0f;
+            down_T = clampf(-wg_in.laccel, WG_FM_DECEL, WG_EVADE_DECEL) * WG_T;
+        }
+        if (mode == WG_FORMATION || recover) {
+            law = WG_KP_SEP * (r - WG_D) + WG_KD_SEP * u;
+            if (recover && law > WG_RECOVER_CLOSING)
+                law = WG_RECOVER_CLOSING;
+            target = lead_speed(leader, age) + law;
+        } else {
+            target = v_ref < WG_FS_SPEED ? v_ref : WG_FS_SPEED;
+        }
+        wg_out.v = ramp(target, WG_FM_ACCEL_T, down_T);
     }
-    target = v_lead + WG_KP_SEP * (r - WG_D) + WG_KD_SEP * u;
-    *v = ramp(target, WG_FM_ACCEL_T, WG_FM_DECEL_T);
-    *w = steer(leader, WG_FM_YAW_RATE);
-}
-
-void wg_ap_start_evasion(uint8_t leader)
-{
-    float side = 1.0f;
-    if (leader)
-        side = bearing_now < 0.0f ? 1.0f : -1.0f;  /* turn away from the leader's side */
-    evade_heading = wg_in.heading + side * WG_EVADE_OFFSET;
-}
-
-void wg_ap_evade(uint8_t leader, float *v, float *w)
-{
-    *v = ramp(0.0f, 0.0f, WG_EVADE_DECEL_T);
-    if (*v == 0.0f && leader) {  /* stopped: point the ranger at the leader again */
-        *w = steer(leader, WG_FM_YAW_RATE);
-        return;
-    }
-    *w = clampf(2.0f * wg_wrap(evade_heading - wg_in.heading), -WG_EVADE_YAW_RATE, WG_EVADE_YAW_RATE);
-}
-
-void wg_ap_failsafe(uint8_t leader, float *v, float *w)
-{
-    float target = v_ref < WG_FS_SPEED ? v_ref : WG_FS_SPEED;
-    *v = ramp(target, WG_FM_ACCEL_T, WG_FM_DECEL_T);
-    *w = steer(leader, WG_FM_YAW_RATE);
+    wg_out.w = steer(leader, WG_FM_YAW_RATE);
 }
 
 float wg_duty_for_speed(float v)
@@ -136,13 +176,7 @@ void wg_mix(float v, float w)
     wg_out.dr = wg_duty_for_speed(wg_out.vr);
 }
 
-/* state copy for the compute-ahead of the no-echo branch (wg_main.c): 0 saves, 1 restores */
-static WG_XDATA float s_ap[4];
-
 void wg_ap_save(uint8_t restore)
 {
-    wg_xfer(&v_ref, &s_ap[0], 4, restore);
-    wg_xfer(&evade_heading, &s_ap[1], 4, restore);
-    wg_xfer(&bearing_err, &s_ap[2], 4, restore);
-    wg_xfer(&bearing_now, &s_ap[3], 4, restore);
+    wg_xfer(&ap, &s_ap, sizeof ap, restore);
 }

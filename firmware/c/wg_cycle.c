@@ -19,8 +19,13 @@
 
 static WG_XDATA uint32_t k;              /* cycle counter */
 static WG_XDATA uint32_t now_ms;         /* ms, this cycle's start (k T) */
-static WG_XDATA uint32_t last_range_ms;  /* ms, last accepted range (boot counts as news) */
-static WG_XDATA uint8_t run_layer;      /* the filter ran an update this cycle */
+static WG_XDATA struct {
+    uint32_t last_range_ms;  /* ms, last accepted range (boot counts as news) */
+    uint8_t run_layer;       /* the filter ran an update this cycle */
+} cy, s_cy;  /* s_cy: the copy for the compute-ahead of the no-echo branch (wg_main.c) */
+#define last_range_ms cy.last_range_ms
+#define run_layer cy.run_layer
+WG_XDATA uint8_t wg_timeouts, s_timeouts;  /* echo timeouts in a row, this cycle's included */
 
 void wg_init(void)
 {
@@ -31,6 +36,12 @@ void wg_init(void)
     now_ms = 0;
     last_range_ms = 0;
     run_layer = 0;
+    wg_timeouts = 0;
+}
+
+uint8_t wg_track_lost(void)
+{
+    return wg_out.valid && now_ms - last_range_ms > WG_RANGE_TIMEOUT_MS;
 }
 
 void wg_aids(void)
@@ -40,7 +51,7 @@ void wg_aids(void)
     age_ms = (int32_t)(now_ms - wg_in.leader_ms);
     wg_out.aid_fresh = wg_radio_aids(wg_in.flags & WG_IN_LEADER, age_ms, &wg_out.aid_c, &wg_out.aid_zu);
     WG_PHASE(WG_PH_BEARING);
-    wg_ap_bearing(wg_in.flags & WG_IN_LEADER, (float)age_ms * 0.001f);
+    wg_ap_bearing(wg_in.flags & WG_IN_LEADER);
 }
 
 void wg_on_echo(void)
@@ -48,9 +59,12 @@ void wg_on_echo(void)
     uint32_t t_ms;
     int32_t age_ms, radio_age_ms;
     uint8_t leader, mode, ev;
-    float v, w, age;
 
     WG_PHASE(WG_PH_UPDATE);
+    if (wg_in.flags & WG_IN_Z)  /* pings in a row without an echo for the filter (timed out, or refused) */
+        wg_timeouts = 0;
+    else if (wg_timeouts < 255)
+        wg_timeouts++;
     run_layer = wg_akf_update(wg_in.flags & WG_IN_Z, wg_in.z, wg_in.c, wg_in.flags & WG_IN_ZU, wg_in.zu);
     wg_akf_estimate();
     if ((wg_in.flags & WG_IN_Z) && !wg_out.rejected)
@@ -68,21 +82,11 @@ void wg_on_echo(void)
     wg_out.event = ev;
 
     WG_PHASE(WG_PH_AUTOPILOT);
-    age = (float)age_ms * 0.001f;  /* s; slightly negative if the frame came during the echo wait */
-    if (mode == WG_EVADE) {
-        if (ev != WG_EV_NONE)
-            wg_ap_start_evasion(leader);
-        wg_ap_evade(leader, &v, &w);
-    } else if (mode == WG_FORMATION) {
-        wg_ap_formation(wg_out.r, wg_out.u, leader, age, &v, &w);
-    } else {
-        wg_ap_failsafe(leader, &v, &w);
-    }
-    wg_out.v = v;
-    wg_out.w = w;
+    /* age in s; slightly negative if the frame came during the echo wait */
+    wg_ap_command(mode, ev, leader, (float)age_ms * 0.001f);
 
     WG_PHASE(WG_PH_MIX);
-    wg_mix(v, w);
+    wg_mix(wg_out.v, wg_out.w);
     wg_out.k = k;
 }
 
@@ -99,10 +103,6 @@ void wg_background(void)
     now_ms += WG_T_MS;
 }
 
-/* state copy for the compute-ahead of the no-echo branch (wg_main.c): 0 saves, 1 restores */
-static WG_XDATA uint32_t s_last_range_ms;
-static WG_XDATA uint8_t s_run_layer;
-
 void wg_xfer(WG_XDATA void *live, WG_XDATA void *saved, uint8_t n, uint8_t restore)
 {
     if (restore)
@@ -113,6 +113,6 @@ void wg_xfer(WG_XDATA void *live, WG_XDATA void *saved, uint8_t n, uint8_t resto
 
 void wg_cycle_save(uint8_t restore)
 {
-    wg_xfer(&last_range_ms, &s_last_range_ms, 4, restore);
-    wg_xfer(&run_layer, &s_run_layer, 1, restore);
+    wg_xfer(&cy, &s_cy, sizeof cy, restore);
+    wg_xfer(&wg_timeouts, &s_timeouts, 1, restore);
 }

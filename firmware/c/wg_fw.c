@@ -13,31 +13,37 @@
  * then, after the duties, the weight layer and the next cycle's prediction
  * (wg_cycle.c). The same steps, the same order, the same rules.
  */
+#include <math.h>
 #include <string.h>
 #include "wg_fw.h"
 
 WG_XDATA wg_in_t wg_in;    /* the compute's records (wg.h) */
 WG_XDATA wg_out_t wg_out;
-static WG_XDATA float cmd_l, cmd_r;     /* last wheel speed targets, m/s */
-static WG_XDATA int16_t enc_l, enc_r;   /* encoder counts at the last cycle */
-static WG_XDATA uint8_t boot_have;      /* an echo is held for the start-up check */
-static WG_XDATA float boot_z;
+static WG_XDATA struct {
+    float cmd_l, cmd_r;     /* last wheel speed targets, m/s */
+    int16_t enc_l, enc_r;   /* encoder counts at the last cycle */
+    uint8_t boot_have;      /* an echo is held for the start-up check */
+    float boot_z;
+    uint8_t reacq_have;     /* an echo is held for the re-acquisition check */
+    float reacq_z;
+} fw, s_fw;  /* s_fw: the copy for the compute-ahead of the no-echo branch */
+#define cmd_l fw.cmd_l
+#define cmd_r fw.cmd_r
+#define enc_l fw.enc_l
+#define enc_r fw.enc_r
+#define boot_have fw.boot_have
+#define boot_z fw.boot_z
+#define reacq_have fw.reacq_have
+#define reacq_z fw.reacq_z
 static WG_XDATA uint32_t t_ms;          /* this cycle's t = k T */
 static WG_XDATA uint8_t started;        /* a cycle was computed: its background is due */
 
 void wg_fw_init(void)
 {
+    /* called once after reset: the C start-up (crtxclear) has zeroed every XRAM variable */
     wg_init();
     cmd_l = WG_V0;
     cmd_r = WG_V0;
-    enc_l = 0;
-    enc_r = 0;
-    boot_have = 0;
-    t_ms = 0;
-    started = 0;
-    wg_out.valid = 0;
-    wg_out.r = 0.0f;
-    wg_out.u = 0.0f;
 }
 
 static float clamp_accel(float a)
@@ -48,7 +54,7 @@ static float clamp_accel(float a)
 uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile __data uint8_t *abort)
 {
     uint8_t have_z, was_valid;
-    float z, vl, vr, d;
+    float z, vl, vr;
     int16_t n;
 
     /* 1. range_from_echo: r = c(T) n tick / 2 */
@@ -86,13 +92,30 @@ uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile
     wg_in.zu = wg_out.aid_zu;
     if (wg_out.aid_fresh)
         wg_in.flags |= WG_IN_ZU;
+    /* recovering: an echo that disagrees with the radio range is refused */
+    if (have_z && wg_guard_mode() == WG_RECOVER && wg_out.aid_fresh && fabsf(z - wg_radio_r) > WG_XTALK_TOL)
+        have_z = 0;
+    if (!wg_track_lost()) {
+        reacq_have = 0;
+    } else {
+        /* the track is lost: re-acquire on two echoes in a row that agree, and restart the filter */
+        if (have_z && reacq_have && fabsf(z - reacq_z) <= WG_BOOT_TOL) {
+            wg_akf_init();
+            was_valid = 0;
+            boot_have = 1;
+            boot_z = reacq_z;  /* the start-up rule below takes z: it agrees with the echo before */
+        }
+        reacq_have = have_z;
+        reacq_z = z;
+        if (was_valid)
+            have_z = 0;
+    }
     if (have_z && was_valid) {
         /* refer_to_trigger: the echo reflected at t + tof/2 */
         z = z - wg_out.u * ((float)echo_ticks * WG_HALF_TICK_S);
     } else if (have_z) {
         /* start-up: start only on two echoes that agree */
-        d = z - boot_z;
-        if (!boot_have || d > WG_BOOT_TOL || d < -WG_BOOT_TOL)
+        if (!boot_have || fabsf(z - boot_z) > WG_BOOT_TOL)
             have_z = 0;
         boot_have = 1;
         boot_z = z;
@@ -161,8 +184,6 @@ void wg_log_cycle(WG_XDATA WG_VOLATILE wg_log_t *log)
  * ahead of the timeout and restored if an echo comes after all (wg_main.c). */
 static WG_XDATA wg_in_t s_in;
 static WG_XDATA wg_out_t s_out;
-static WG_XDATA float s_cmd[2];
-static WG_XDATA int16_t s_enc[2];
 
 void wg_fw_save(uint8_t restore)
 {
@@ -172,8 +193,5 @@ void wg_fw_save(uint8_t restore)
     wg_cycle_save(restore);
     wg_xfer(&wg_in, &s_in, sizeof(wg_in_t), restore);
     wg_xfer(&wg_out, &s_out, sizeof(wg_out_t), restore);
-    wg_xfer(&cmd_l, &s_cmd[0], 4, restore);
-    wg_xfer(&cmd_r, &s_cmd[1], 4, restore);
-    wg_xfer(&enc_l, &s_enc[0], 2, restore);
-    wg_xfer(&enc_r, &s_enc[1], 2, restore);
+    wg_xfer(&fw, &s_fw, sizeof fw, restore);
 }

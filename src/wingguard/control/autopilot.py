@@ -13,11 +13,12 @@ robot's full authority: brake at ``evade_decel`` to a stop and turn away
 from the leader by ``evade_heading_offset``. All modes share one speed
 reference, so a mode switch never makes the speed command jump.
 
-FAILSAFE slows to ``failsafe_speed`` (docs/outage.md). RECOVER closes in on the radio range r_radio
-(the range was lost, the radio is fresh): the formation law on r_radio and
-the radio-aided u, its closing speed capped at ``recover_closing`` and at
-sqrt(2 formation_max_decel (r_radio - D)), so it can always stop closing
-by D with comfortable braking. Once the broadcast is older than the radio
+FAILSAFE slows to ``failsafe_speed`` (docs/outage.md). RECOVER closes in
+on the radio range r_radio (the range was lost, the radio is fresh): the
+formation law on r_radio and the radio-aided u, kp (r_radio - D) + kd u,
+its closing term capped at ``recover_closing`` (the law alone tapers the
+closing to kp e / (1 + kd) as the gap e shrinks: a 4.5 s approach to D),
+braking at least as hard as the leader's broadcast command. Once the broadcast is older than the radio
 aid's timeout, the steering holds the line of sight of the last fresh fix
 instead of extrapolating a stale position (in an S-curve that extrapolation
 took the leader out of the ranger's cone).
@@ -66,6 +67,7 @@ class Autopilot:
         self.v_ref = v0  # m/s
         self._evade_heading = 0.0  # rad, heading to hold while evading
         self._bearing_err = 0.0  # rad, low-passed bearing error to the leader
+        self._bearing_now = 0.0  # rad, this cycle's bearing error (bearing())
 
     def _ramp(self, target: float, up: float, down: float) -> float:
         dv = target - self.v_ref
@@ -75,19 +77,31 @@ class Autopilot:
         self.v_ref = 0.0 if v < 0.0 else (self.v_max if v > self.v_max else v)
         return self.v_ref
 
+    def bearing(self, leader: LeaderState | None, age: float, x: float, y: float, heading: float) -> None:
+        """This cycle's bearing error to the leader (once per cycle, as the 8051's ``wg_ap_bearing``).
+
+        Fresh broadcast: the line of sight to its position extrapolated over ``age`` (0 within 1 m, as the
+        radio aids' bearing), minus the own heading, and that line of sight is kept. Stale: the kept line
+        of sight minus the heading (0 if there never was one).
+        """
+        if leader is None:
+            return
+        if age <= self.fresh:
+            dx = leader.x + leader.speed * math.cos(leader.heading) * age - x
+            dy = leader.y + leader.speed * math.sin(leader.heading) * age - y
+            err = wrap(math.atan2(dy, dx) - heading) if dx * dx + dy * dy > 1.0 else 0.0
+            self._los = heading + err
+        elif self._los == self._los:
+            err = wrap(self._los - heading)
+        else:
+            err = 0.0
+        self._bearing_now = err
+
     def _steer(self, leader: LeaderState | None, age: float, x: float, y: float, heading: float,
                limit: float) -> float:
         if leader is None:
             return 0.0
-        if age <= self.fresh or self._los != self._los:
-            lx = leader.x + leader.speed * math.cos(leader.heading) * age
-            ly = leader.y + leader.speed * math.sin(leader.heading) * age
-            err = wrap(math.atan2(ly - y, lx - x) - heading)
-        else:  # stale: hold the last fresh line of sight
-            err = wrap(self._los - heading)
-        self._bearing_err += 0.4 * (err - self._bearing_err)  # ~0.25 s low-pass on position noise
-        if age <= self.fresh:
-            self._los = heading + self._bearing_err
+        self._bearing_err += 0.4 * (self._bearing_now - self._bearing_err)  # ~0.25 s low-pass on position noise
         w = self.cfg.k_heading * self._bearing_err
         return limit if w > limit else (-limit if w < -limit else w)
 
@@ -106,9 +120,7 @@ class Autopilot:
         """Choose the evasion heading: turn away from the side the leader is on."""
         side = 1.0
         if leader is not None:
-            lx = leader.x + leader.speed * math.cos(leader.heading) * age
-            ly = leader.y + leader.speed * math.sin(leader.heading) * age
-            side = 1.0 if wrap(math.atan2(ly - y, lx - x) - heading) < 0.0 else -1.0
+            side = 1.0 if self._bearing_now < 0.0 else -1.0
         self._evade_heading = heading + side * self.cfg.evade_heading_offset
 
     def evade(self, leader: LeaderState | None, age: float, x: float, y: float,
@@ -137,9 +149,7 @@ class Autopilot:
         c = self.cfg
         v_lead = self.v_ref if leader is None else max(0.0, leader.speed + leader.accel_cmd * age)
         e = radio_r - self.D
-        closing = math.sqrt(2.0 * c.formation_max_decel * e) if e > 0.0 else 0.0
-        if closing > c.recover_closing:
-            closing = c.recover_closing
+        closing = c.recover_closing
         law = c.kp_sep * e + c.kd_sep * (0.0 if zu != zu else zu)
         # brake at least as hard as the leader does (its broadcast command), so the cap on closing holds
         down = c.formation_max_decel
@@ -153,6 +163,7 @@ class Autopilot:
                 zu: float = math.nan) -> tuple[float, float]:
         """(v, omega) for the guard's mode; ``evasion_starts`` on the cycle EVADE was entered;
         ``radio_r`` and ``zu`` (radio range and speed, NaN = none) steer RECOVER."""
+        self.bearing(leader, age, x, y, heading)
         if mode == Mode.EVADE:
             if evasion_starts:
                 self.start_evasion(leader, age, x, y, heading)

@@ -114,7 +114,7 @@ class WingmanFirmware:
                            reach=self.reach, recover=scn.control.recover_closing > 0.0)
         self.autopilot = Autopilot(scn.control, scn.robot, scn.desired_separation, scn.period,
                                    v0=scn.leader.cruise_speed, fresh=scn.filter.aid_timeout)
-        self.timeouts = 0  # echo timeouts in a row
+        self.timeouts = 0  # pings in a row without an echo for the filter (timed out, or refused)
         self.range_timeout = scn.guard.range_timeout  # s without an accepted echo: the track is lost
         self._reacq_z = None  # m, the previous echo while the track is lost
         self.reacquisitions = 0  # tracks restarted on two agreeing echoes after being lost
@@ -166,7 +166,6 @@ class WingmanFirmware:
         # 1. trigger and read the range (blocks for the echo)
         echo = self.sensor.ping()
         tof = echo.echo_time if echo.ticks is not None else self.echo_timeout
-        self.timeouts = self.timeouts + 1 if echo.ticks is None else 0
         t0 = self.clock.perf()
         z = range_from_echo(echo, self.temp)
         # 2. radio frames
@@ -198,7 +197,9 @@ class WingmanFirmware:
         r_prev = f.estimate[0] if f.initialized else math.nan
         c, zu = radio_aids(leader, age, heading, x, y, 0.5 * (vl + vr), own_accel(*self.cmd, vl, vr, self.robot.wheel_tau, self.robot.max_wheel_accel),
                            r_prev if r_prev == r_prev else (z or 0.0), self.aid_timeout)
-        if f.initialized and t - self.last_range_t > self.range_timeout + 1e-6:
+        if not (f.initialized and t - self.last_range_t > self.range_timeout + 1e-6):
+            self._reacq_z = None
+        else:
             # the track is lost (no accepted echo for range_timeout): meanwhile the estimate drifted, and its
             # variance may not say how far (the gate then refuses the true echoes); re-acquire as at start-up,
             # on two echoes in a row that agree (and with the radio range, if fresh), and restart the filter
@@ -221,6 +222,9 @@ class WingmanFirmware:
             prev, self._boot_z = self._boot_z, z
             if prev is None or abs(z - prev) > self._boot_tol:
                 z = None
+        # pings in a row that gave the filter nothing: timed out, or an echo refused above (disagreeing with
+        # the radio range while recovering, or the first of two while re-acquiring a lost track)
+        self.timeouts = self.timeouts + 1 if z is None else 0
         f.step(z, c, zu)
         if z is not None and not getattr(f, "rejected", False):
             self.last_range_t = t

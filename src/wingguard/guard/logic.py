@@ -30,9 +30,13 @@ The paper's rule, with DESIGN.md section 5's additions:
   radio range too); RECOVER -> FAILSAFE when the radio goes silent too (then the
   wingman holds: slows to the failsafe speed, heading held).
 * An echo timeout is information: the leader is beyond the ranger's reach
-  or not in its cone. Outside FORMATION, after ``CENSOR_PINGS`` timeouts in
-  a row the triggers see max(r_hat, reach): a predicted range that drifted
-  below the reach while nothing answers inside it is not evaded from.
+  or not in its cone. Outside FORMATION or with the track lost, after
+  ``CENSOR_PINGS`` pings in a row without an echo the firmware takes
+  (timed out, or an unconfirmed echo it refused: one that disagrees with the
+  radio range while recovering, or the first of two while re-acquiring a
+  lost track) the triggers see max(r_hat, reach): a predicted range that
+  drifted below the reach while nothing confirmed answers inside it is not
+  evaded from.
 
 Every transition is returned as an :class:`Event` with time, r_hat, u_hat
 and the reason, for the run's event log.
@@ -52,8 +56,9 @@ __all__ = ["Guard", "Event", "stopping_minimum", "breach_probability"]
 # Cycle times are k*T in binary floating point: 2.3 - 1.3 is 0.9999999999999998, so a 1 s dwell
 # would end a cycle late at some start cycles. Durations compare with this slack (well under T).
 TIME_EPS = 1e-6  # s
-# echo timeouts in a row that say "nothing within reach in the cone" (a dropout is 2% of pings: three in a
-# row with the leader in reach and in the cone is 8e-6); outside FORMATION the triggers then see r >= reach
+# pings in a row without an echo the firmware takes that say "nothing confirmed within reach in the cone" (a
+# dropout is 2% of pings: three in a row with the leader in reach and in the cone is 8e-6); outside FORMATION
+# or with the track lost the triggers then see r >= reach
 CENSOR_PINGS = 3
 
 
@@ -255,7 +260,8 @@ class Guard:
             Range from the predecessor's fresh radio position fix and the own
             fix, m (NaN: none fresh): what RECOVER closes in on.
         timeouts : int
-            Echo timeouts in a row, this cycle's ping included.
+            Pings in a row, this cycle's included, that gave the filter no echo
+            (timed out, or refused by the firmware as unconfirmed).
         """
         c = self.cfg
         mode = self.mode

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..acoustics import speed_of_sound
 from ..config import Scenario
 from ..errors import UsageError
 from ..estimation.akf import AdaptiveKalmanFilter
@@ -195,6 +196,11 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
         "WG_EVADE_OFFSET": _f32(cc.evade_heading_offset),
         "WG_EVADE_YAW_RATE": _f32(cc.evade_yaw_rate),
         "WG_FS_SPEED": _f32(cc.failsafe_speed),
+        "WG_RECOVER_ENABLED": str(int(cc.recover_closing > 0.0)),
+        "WG_RECOVER_CLOSING": _f32(cc.recover_closing),
+        "WG_FM_DECEL": _f32(cc.formation_max_decel),
+        "WG_EVADE_DECEL": _f32(cc.evade_decel),
+        "WG_REACH": _f32(0.5 * speed_of_sound(scn.sensor.air_temperature) * scn.sensor.echo_timeout),
         "WG_HALF_WHEEL_BASE": _f32(0.5 * rb.wheel_base),
         "WG_INV_SPEED_PER_VOLT": _f32(1.0 / mc.speed_per_volt),
         "WG_DEADBAND_V": _f32(mc.deadband_voltage),
@@ -234,6 +240,7 @@ def _board_defines(scn: Scenario, clock: str) -> dict[str, str]:
         "WG_RANGE_PER_COUNT": _f32(0.5 * speed_of_sound(scn.sensor.air_temperature) * tick),
         "WG_HALF_TICK_S": _f32(0.5 * tick),
         "WG_BOOT_TOL": _f32(4.0 * math.sqrt(scn.filter_r) + 0.5),
+        "WG_XTALK_TOL": _f32(4.0 * math.sqrt(scn.filter_r + 2.0 * scn.robot.position_noise_std ** 2) + 1.0),
         "WG_ENC_SPEED_PER_COUNT": _f32(ENC_M_PER_COUNT / scn.period),
         "WG_INV_WHEEL_TAU": _f32(1.0 / scn.robot.wheel_tau),
         "WG_MAX_WHEEL_ACCEL": _f32(scn.robot.max_wheel_accel),

@@ -24,7 +24,8 @@ from ..config import Scenario
 from ..control.autopilot import Autopilot
 from ..control.mixing import mix
 from ..estimation.registry import make_estimator
-from ..firmware.aids import radio_aids
+from ..acoustics import speed_of_sound
+from ..firmware.aids import radio_aids, radio_range
 from ..guard import Guard
 from .vectors import CycleVectors
 
@@ -65,8 +66,11 @@ def reference_run(scn: Scenario, vec: CycleVectors, filter_name: str = "akf-radi
         leader by ~1e-6 rad.
     """
     f = make_estimator(filter_name, scn)
-    guard = Guard(scn.guard, enabled=guard_enabled)
-    ap = Autopilot(scn.control, scn.robot, scn.desired_separation, scn.period, v0=scn.leader.cruise_speed)
+    reach = 0.5 * speed_of_sound(scn.sensor.air_temperature) * scn.sensor.echo_timeout
+    guard = Guard(scn.guard, enabled=guard_enabled, reach=reach, recover=scn.control.recover_closing > 0.0)
+    ap = Autopilot(scn.control, scn.robot, scn.desired_separation, scn.period, v0=scn.leader.cruise_speed,
+                   fresh=scn.filter.aid_timeout)
+    timeouts = 0  # echo timeouts in a row (the vectors' NaN z)
     n, T_ms, s = len(vec), vec.period_ms, vec.stream
     cols = {k: np.full(n, math.nan) for k in ("r", "u", "a", "var_r", "v", "w", "vl", "vr", "dl", "dr",
                                                "aid_c", "aid_zu", "q_scale")}
@@ -88,6 +92,8 @@ def reference_run(scn: Scenario, vec: CycleVectors, filter_name: str = "akf-radi
         cols["aid_c"][k] = c_aid
         ints["aid_fresh"][k] = zu_aid is not None
         cols["aid_zu"][k] = math.nan if zu_aid is None else zu_aid
+        radio_r = radio_range(leader, age, x, y) if zu_aid is not None else math.nan
+        timeouts = timeouts + 1 if z is None else 0
         # estimator
         if estimates is None:
             speed_rejects = getattr(f, "rejects_speed", 0)
@@ -107,10 +113,12 @@ def reference_run(scn: Scenario, vec: CycleVectors, filter_name: str = "akf-radi
             last_range_ms = t_ms
         # guard (exact decimal times, see the module docstring)
         radio_age = Decimal(age_ms) / ms if leader is not None else t
-        event = guard.update(t, r, u, a, var_r, Decimal(t_ms - last_range_ms) / ms, radio_age)
+        event = guard.update(t, r, u, a, var_r, Decimal(t_ms - last_range_ms) / ms, radio_age, None, math.nan,
+                             radio_r, timeouts)
         mode = guard.mode
         # autopilot and mixing
-        v, w = ap.command(mode, event is not None, r, u, leader, age, x, y, heading)
+        v, w = ap.command(mode, event is not None, r, u, leader, age, x, y, heading, radio_r,
+                          math.nan if zu is None else zu)
         vl, vr, dl, dr = mix(v, w, scn.robot.wheel_base, scn.robot.max_wheel_speed, scn.motor)
         for name, val in (("r", r), ("u", u), ("a", a), ("var_r", var_r), ("v", v), ("w", w),
                           ("vl", vl), ("vr", vr), ("dl", dl), ("dr", dr), ("q_scale", q_scale)):
