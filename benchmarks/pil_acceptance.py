@@ -29,7 +29,7 @@ from wingguard.sim.output import write_run
 from wingguard.sim.runner import run_closed_loop
 from wingguard.sim.summary import summarize
 
-_EV = re.compile(r"t=\s*([\d.]+) s .*?(FORMATION|EVADE|FAILSAFE) -> (FORMATION|EVADE|FAILSAFE)")
+_EV = re.compile(r"t=\s*([\d.]+) s .*?(FORMATION|EVADE|FAILSAFE|RECOVER) -> (FORMATION|EVADE|FAILSAFE|RECOVER)")
 
 
 def _seeds(text: str) -> list[int]:
