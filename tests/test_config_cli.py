@@ -43,8 +43,11 @@ def test_shipped_scenarios_load_by_name_from_any_directory(tmp_path, monkeypatch
         (GOOD + "[sensor]\nnoise_var = -1\n", "sensor.noise_var", "greater than 0"),
         (GOOD + "[filter]\ngate_prob = 2\n", "filter.gate_prob", "less than 1"),
         (GOOD.replace("duration = 5.0", ""), "duration", "required key is missing"),
+        (GOOD + "[control]\nrecover_closing = -0.5\n", "control.recover_closing", "greater than or equal to 0"),
+        (GOOD + "[control]\nrecover_closing = 99.0\n", "control.recover_closing", "less than or equal to 30"),
     ],
-    ids=["unknown-key", "wrong-type", "r_safe>=r_warn", "negative-T", "zero-T", "negative-R", "bad-gate", "missing"],
+    ids=["unknown-key", "wrong-type", "r_safe>=r_warn", "negative-T", "zero-T", "negative-R", "bad-gate", "missing",
+         "recover-negative", "recover-too-fast"],
 )
 def test_malformed_scenario_exits_2_with_one_line(tmp_path, capsys, text, key, expect):
     path = _write(tmp_path, text)

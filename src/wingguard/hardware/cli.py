@@ -7,6 +7,7 @@ from pathlib import Path
 
 from ..config import load_scenario
 from ..errors import UsageError
+from ..types import Mode
 
 __all__ = ["add_commands", "open_wingman", "real_factory"]
 
@@ -135,7 +136,7 @@ def _cmd_fly(args) -> int:
 
     def show(log) -> None:
         if not args.quiet:
-            print(f"t={log.t:7.2f} s  {['FORMATION', 'EVADE', 'FAILSAFE'][log.mode]:9s}  z {log.z:6.2f} m  "
+            print(f"t={log.t:7.2f} s  {Mode(log.mode).name:9s}  z {log.z:6.2f} m  "
                   f"r_hat {log.r_hat:6.2f} m  duty L {log.duty_left:+.3f} R {log.duty_right:+.3f}"
                   + ("  (mock pins)" if rig is not None else "  (not driven)" if args.dry_run else ""), flush=True)
 

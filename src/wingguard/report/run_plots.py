@@ -22,7 +22,7 @@ def plot_run(rec, summary: dict, out: Path) -> list[Path]:
     d, scn = rec.data, rec.scenario
     g = scn.guard
     t = d["t"]
-    evade, failsafe = d["mode"] == 1, d["mode"] == 2
+    evade, failsafe, recover = d["mode"] == 1, d["mode"] == 2, d["mode"] == 3
     title = (f"{scn.name} seed {rec.seed}, filter {rec.filter_name}, guard {'on' if rec.guard_enabled else 'OFF'}: "
              f"min separation {summary['min_separation']:.2f} m, breaches {summary['breaches']}")
     paths = []
@@ -32,6 +32,8 @@ def plot_run(rec, summary: dict, out: Path) -> list[Path]:
     ax.axhspan(g.r_safe, g.r_warn, color="tab:orange", alpha=0.12, lw=0, label=f"below r_warn {g.r_warn:g} m")
     shade_mask(ax, t, evade, "tab:blue", "EVADE", alpha=0.18)
     shade_mask(ax, t, failsafe, "0.5", "FAILSAFE", alpha=0.15)
+    if recover.any():
+        shade_mask(ax, t, recover, "tab:purple", "RECOVER (closing on the radio range)", alpha=0.15)
     ax.plot(t, d["z"], ".", ms=2.5, color="0.55", label="raw ultrasonic z")
     ax.plot(t, d["r_hat"], color="tab:green", lw=1.2, label=f"estimate r̂ ({rec.filter_name})")
     ax.plot(t, d["r_true"], color="k", lw=1.6, label="true separation")
