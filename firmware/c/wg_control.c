@@ -136,6 +136,10 @@ void wg_ap_command(uint8_t mode, uint8_t ev, uint8_t leader, float age)
             return;
         }
     } else {
+        if (!wg_out.valid) {  /* no estimate yet: feed-forward only (Python: r_hat, u_hat NaN) */
+            r = WG_D;
+            u = 0.0f;
+        }
         if (recover) {
             r = wg_radio_r;
             u = (wg_in.flags & WG_IN_ZU) ? wg_in.zu : 0.0f;

@@ -84,7 +84,7 @@ def host_timing(rec) -> dict:
 
 
 def timeseries(rec):
-    """The run's time series as a pandas DataFrame indexed by ``t`` (s), ``mode`` as FORMATION/EVADE/FAILSAFE.
+    """The run's time series as a pandas DataFrame indexed by ``t`` (s), ``mode`` as FORMATION/EVADE/FAILSAFE/RECOVER.
 
     Needs pandas: ``pip install 'wingguard[pandas]'``.
     """
