@@ -159,7 +159,7 @@ uint8_t wg_guard_mode(void);
 void wg_ap_init(void);
 void wg_ap_bearing(uint8_t leader);
 void wg_ap_command(uint8_t mode, uint8_t ev, uint8_t leader, float age);  /* -> wg_out.v, wg_out.w */
-uint8_t wg_track_lost(void);  /* filter running, no accepted range for range_timeout */
+uint8_t wg_track_lost(void);  /* filter running, no accepted range for range_timeout or var_r > var_bound */
 
 /* this cycle's line of sight from the radio aids (wg_aids.c): bearing and squared distance to the
  * predecessor's extrapolated position, valid if wg_out.aid_fresh; wg_radio_r is its root (wg_ap_bearing) */

@@ -41,7 +41,7 @@ void wg_init(void)
 
 uint8_t wg_track_lost(void)
 {
-    return wg_out.valid && now_ms - last_range_ms > WG_RANGE_TIMEOUT_MS;
+    return wg_out.valid && (now_ms - last_range_ms > WG_RANGE_TIMEOUT_MS || wg_out.var_r > WG_VAR_BOUND);
 }
 
 void wg_aids(void)

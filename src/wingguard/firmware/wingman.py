@@ -115,7 +115,8 @@ class WingmanFirmware:
         self.autopilot = Autopilot(scn.control, scn.robot, scn.desired_separation, scn.period,
                                    v0=scn.leader.cruise_speed, fresh=scn.filter.aid_timeout)
         self.timeouts = 0  # pings in a row without an echo for the filter (timed out, or refused)
-        self.range_timeout = scn.guard.range_timeout  # s without an accepted echo: the track is lost
+        # the track is lost (as the guard has it): no accepted echo for range_timeout, or var_r above var_bound
+        self.range_timeout, self.var_bound = scn.guard.range_timeout, scn.guard.var_bound
         self._reacq_z = None  # m, the previous echo while the track is lost
         self.reacquisitions = 0  # tracks restarted on two agreeing echoes after being lost
         self.agent, self.t_start = agent, t0
@@ -197,11 +198,11 @@ class WingmanFirmware:
         r_prev = f.estimate[0] if f.initialized else math.nan
         c, zu = radio_aids(leader, age, heading, x, y, 0.5 * (vl + vr), own_accel(*self.cmd, vl, vr, self.robot.wheel_tau, self.robot.max_wheel_accel),
                            r_prev if r_prev == r_prev else (z or 0.0), self.aid_timeout)
-        if not (f.initialized and t - self.last_range_t > self.range_timeout + 1e-6):
+        if not (f.initialized and (t - self.last_range_t > self.range_timeout + 1e-6 or f.variances[0] > self.var_bound)):
             self._reacq_z = None
         else:
-            # the track is lost (no accepted echo for range_timeout): meanwhile the estimate drifted, and its
-            # variance may not say how far (the gate then refuses the true echoes); re-acquire as at start-up,
+            # the track is lost (no accepted echo for range_timeout, or var_r > var_bound): meanwhile the
+            # estimate drifted, and its variance may not say how far (the gate then refuses the true echoes); re-acquire as at start-up,
             # on two echoes in a row that agree (and with the radio range, if fresh), and restart the filter
             prev, self._reacq_z = self._reacq_z, z
             if z is not None and prev is not None and abs(z - prev) <= self._boot_tol:
