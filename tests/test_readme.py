@@ -20,4 +20,4 @@ def test_readme_python_example_runs(capsys):
     assert summary["breaches"] == 0 and "s in EVADE" in out
     # the DataFrame is the run's time series: same values as the record
     assert (df["r_true"].to_numpy() == rec.data["r_true"]).all()
-    assert set(df["mode"].cat.categories) == {"FORMATION", "EVADE", "FAILSAFE"}
+    assert set(df["mode"].cat.categories) == {"FORMATION", "EVADE", "FAILSAFE", "RECOVER"}
