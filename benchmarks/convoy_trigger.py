@@ -56,7 +56,8 @@ def main() -> int:
             prog.update(1)
     prog.close()
     print(f"{len(jobs)} guarded runs in {time.monotonic() - t0:.0f} s on {args.workers} workers")
-    print("| trigger | loss (good state) | link | runs breaching | worst min separation | runs with a nuisance evasion |")
+    print("| trigger | loss (good state) | link | runs breaching | worst min separation "
+          "| runs with a nuisance evasion |")
     print("|---|---|---|---|---|---|")
     gains = []
     for (tr, lo), v in sorted(res.items()):
@@ -66,8 +67,8 @@ def main() -> int:
             print(f"| {tr} | {lo:g} | {col[0][0]} | {sum(c[1] for c in col)}/{n} | {min(c[2] for c in col):.2f} m | "
                   f"{sum(c[3] for c in col) / n:.0%} |")
         g = np.array([x[2] for x in v if x[2] is not None])
-        gains.append(f"{tr}, loss {lo:g}: string gain <= 1 in {np.mean(g <= 1.0):.0%} of runs, median {np.median(g):.2f}, "
-                     f"95% quantile {np.quantile(g, 0.95):.2f}, max {g.max():.2f}")
+        gains.append(f"{tr}, loss {lo:g}: string gain <= 1 in {np.mean(g <= 1.0):.0%} of runs, "
+                     f"median {np.median(g):.2f}, 95% quantile {np.quantile(g, 0.95):.2f}, max {g.max():.2f}")
     print("\n".join(gains))
     return 0
 

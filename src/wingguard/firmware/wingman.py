@@ -198,12 +198,15 @@ class WingmanFirmware:
         r_prev = f.estimate[0] if f.initialized else math.nan
         c, zu = radio_aids(leader, age, heading, x, y, 0.5 * (vl + vr), own_accel(*self.cmd, vl, vr, self.robot.wheel_tau, self.robot.max_wheel_accel),
                            r_prev if r_prev == r_prev else (z or 0.0), self.aid_timeout)
-        if not (f.initialized and (t - self.last_range_t > self.range_timeout + 1e-6 or f.variances[0] > self.var_bound)):
+        lost = f.initialized and (t - self.last_range_t > self.range_timeout + 1e-6
+                                  or f.variances[0] > self.var_bound)
+        if not lost:
             self._reacq_z = None
         else:
             # the track is lost (no accepted echo for range_timeout, or var_r > var_bound): meanwhile the
-            # estimate drifted, and its variance may not say how far (the gate then refuses the true echoes); re-acquire as at start-up,
-            # on two echoes in a row that agree (and with the radio range, if fresh), and restart the filter
+            # estimate drifted, and its variance may not say how far (the gate then refuses the true echoes);
+            # re-acquire as at start-up, on two echoes in a row that agree (and with the radio range, if
+            # fresh), and restart the filter
             prev, self._reacq_z = self._reacq_z, z
             if z is not None and prev is not None and abs(z - prev) <= self._boot_tol:
                 kept = {k: getattr(f, k) for k in ("rejects", "rejects_speed") if hasattr(f, k)}

@@ -203,7 +203,8 @@ class Guard:
             # (the recovery may close at up to the wheels' limit when the leader brakes)
             r_pred = radio_r + (u if u < 0.0 else 0.0) * c.horizon
             if r_pred <= c.r_warn:
-                return f"closing on radio range {radio_r:.2f} m: {r_pred:.2f} m in {c.horizon:g} s <= r_warn {c.r_warn:g} m"
+                return (f"closing on radio range {radio_r:.2f} m: {r_pred:.2f} m in {c.horizon:g} s "
+                        f"<= r_warn {c.r_warn:g} m")
             return ""
         if censored and r < self.reach:
             r = self.reach  # nothing answered inside the reach: the range is at least that (or not in the cone)
