@@ -18,20 +18,13 @@ import numpy as np
 
 from wingguard.config import load_scenario
 from wingguard.estimation.registry import make_estimator
+from _machine import cpu_model  # benchmarks/ is on the path when a benchmark runs as a script
 
 TARGET = 5.0  # our AKF step must be at least this many times faster than FilterPy's KF step
 
 
 def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    cpu = cpu_model()
     return f"{cpu}, Python {platform.python_version()}, numpy {np.__version__}"
 
 
