@@ -11,6 +11,7 @@ import math
 import shutil
 import struct
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -509,3 +510,14 @@ def test_mcu_image_cli(tmp_path, capsys):
     assert main(["mcu-image", "paper", "--out", str(out), "--clock", "8M"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err and all(line.startswith("wingguard: error:") for line in err)
+
+
+def test_image_refuses_a_trigger_the_c_guard_does_not_have(tmp_path, capsys):
+    # paper_alert flies the probabilistic trigger, which the C guard lacks: an image of it would
+    # silently fly another rule; refused on one line, before any build, nothing written
+    scn = Path(__file__).resolve().parent.parent / "benchmarks" / "scenarios" / "paper_alert.toml"
+    out = tmp_path / "wg.hex"
+    assert main(["mcu-image", str(scn), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "guard.trigger" in err and "probabilistic" in err
+    assert not out.exists()

@@ -135,6 +135,9 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
     if scn.filter.censor:
         raise UsageError(f"scenario {scn.name!r}: filter.censor = true (the Tobit update of an echo timeout) is "
                          "not in the 8051 image (no flash for the normal pdf/cdf; docs/akf.md): set it false")
+    if scn.guard.trigger == "probabilistic":
+        raise UsageError(f"scenario {scn.name!r}: guard.trigger = 'probabilistic' is not in the 8051 image "
+                         "(it implements 'threshold' and 'predictive'; docs/alerting.md): choose one of those")
     period_ms = Fraction(scn.period) * 1000
     if period_ms.denominator != 1 and abs(float(period_ms) - round(float(period_ms))) > 1e-9:
         raise UsageError(f"period {scn.period} s is not a whole number of milliseconds")
