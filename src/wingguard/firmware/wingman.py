@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..acoustics import range_from_echo, speed_of_sound
+from ..acoustics import speed_of_sound
 from ..config import Scenario
 from ..control.autopilot import Autopilot
 from ..control.mixing import mix
@@ -110,6 +110,7 @@ class WingmanFirmware:
         self.aid_timeout = scn.filter.aid_timeout
         # what an echo timeout says: nothing within this range in the cone
         self.reach = 0.5 * speed_of_sound(self.temp) * self.echo_timeout  # m
+        self._half_c = 0.5 * speed_of_sound(self.temp)  # m/s, half the speed of sound it assumes
         self.guard = Guard(scn.guard, enabled=guard_enabled, evade_decel=scn.control.evade_decel,
                            reach=self.reach, recover=scn.control.recover_closing > 0.0)
         self.autopilot = Autopilot(scn.control, scn.robot, scn.desired_separation, scn.period,
@@ -162,13 +163,18 @@ class WingmanFirmware:
 
     def cycle(self) -> CycleLog:
         """Run one period of the cyclic executive."""
+        return CycleLog(*self.cycle_values())
+
+    def cycle_values(self) -> tuple:
+        """:meth:`cycle`, answering the :class:`CycleLog`'s fields as a tuple, in its order (no object per cycle)."""
         t = self.t_start + self.k * self.T
         self.k += 1
         # 1. trigger and read the range (blocks for the echo)
         echo = self.sensor.ping()
         tof = echo.echo_time if echo.ticks is not None else self.echo_timeout
         t0 = self.clock.perf()
-        z = range_from_echo(echo, self.temp)
+        # range_from_echo(echo, self.temp): 0.5 c(T) (n dt), with 0.5 c(T) computed once (the same value)
+        z = None if echo.ticks is None else self._half_c * (echo.ticks * echo.tick)
         # 2. radio frames
         for msg in self.radio.feed(self.radio_port.read()):
             # newest first, and never from the future (a corrupted stamp must not hold the link)
@@ -262,8 +268,8 @@ class WingmanFirmware:
         if tof + compute > self.T:
             self.deadline_overruns += 1
         nan = math.nan
-        return CycleLog(t, nan if z is None else z, c, nan if zu is None else zu, r, u, a, var_r, var_u, var_a,
-                        int(mode), v, w, d_l, d_r, age, tof, compute, event)
+        return (t, nan if z is None else z, c, nan if zu is None else zu, r, u, a, var_r, var_u, var_a,
+                int(mode), v, w, d_l, d_r, age, tof, compute, event)
 
     def take_delay(self) -> float:
         """s the executive stretches the cycle just run (re-phasing), once; 0 when none."""

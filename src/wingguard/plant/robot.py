@@ -97,13 +97,74 @@ class DiffDriveRobot:
         straightforward per-step evaluation with attribute look-ups hoisted into
         locals; every float operation is the same, in the same order, so the results
         are bit for bit those of computing ``v``, ``omega`` and ``_wheel_accel`` anew
-        at each sub-step (tests/test_motor.py checks it against that form).
+        at each sub-step (tests/test_fast_paths.py checks it against that form). The
+        default four sub-steps are written out without the loop, a sub-step's end
+        speeds (``v``, ``omega``) reused as the next one's start: the same values.
         """
         h = dt / substeps
         cmd_l, cmd_r, tau, am, b = self.cmd_l, self.cmd_r, self.tau, self.a_max, self.b
         nam = -am
         vl, vr, x, y, th0, odo = self.vl, self.vr, self.x, self.y, self.theta, self.odometer
         cos, sin = math.cos, math.sin
+        if substeps == 4:  # the same sub-steps written out (no loop; v, omega at a sub-step's end start the next)
+            v0, w0 = 0.5 * (vl + vr), (vr - vl) / b
+            al = (cmd_l - vl) / tau
+            al = am if al > am else (nam if al < nam else al)
+            ar = (cmd_r - vr) / tau
+            ar = am if ar > am else (nam if ar < nam else ar)
+            vl += al * h
+            vr += ar * h
+            v1, w1 = 0.5 * (vl + vr), (vr - vl) / b
+            vm, wm = 0.5 * (v0 + v1), 0.5 * (w0 + w1)
+            th = th0 + 0.5 * wm * h
+            x += vm * cos(th) * h
+            y += vm * sin(th) * h
+            th0 += wm * h
+            odo += (vm if vm > 0.0 else -vm) * h
+            v0, w0 = v1, w1
+            al = (cmd_l - vl) / tau
+            al = am if al > am else (nam if al < nam else al)
+            ar = (cmd_r - vr) / tau
+            ar = am if ar > am else (nam if ar < nam else ar)
+            vl += al * h
+            vr += ar * h
+            v1, w1 = 0.5 * (vl + vr), (vr - vl) / b
+            vm, wm = 0.5 * (v0 + v1), 0.5 * (w0 + w1)
+            th = th0 + 0.5 * wm * h
+            x += vm * cos(th) * h
+            y += vm * sin(th) * h
+            th0 += wm * h
+            odo += (vm if vm > 0.0 else -vm) * h
+            v0, w0 = v1, w1
+            al = (cmd_l - vl) / tau
+            al = am if al > am else (nam if al < nam else al)
+            ar = (cmd_r - vr) / tau
+            ar = am if ar > am else (nam if ar < nam else ar)
+            vl += al * h
+            vr += ar * h
+            v1, w1 = 0.5 * (vl + vr), (vr - vl) / b
+            vm, wm = 0.5 * (v0 + v1), 0.5 * (w0 + w1)
+            th = th0 + 0.5 * wm * h
+            x += vm * cos(th) * h
+            y += vm * sin(th) * h
+            th0 += wm * h
+            odo += (vm if vm > 0.0 else -vm) * h
+            v0, w0 = v1, w1
+            al = (cmd_l - vl) / tau
+            al = am if al > am else (nam if al < nam else al)
+            ar = (cmd_r - vr) / tau
+            ar = am if ar > am else (nam if ar < nam else ar)
+            vl += al * h
+            vr += ar * h
+            v1, w1 = 0.5 * (vl + vr), (vr - vl) / b
+            vm, wm = 0.5 * (v0 + v1), 0.5 * (w0 + w1)
+            th = th0 + 0.5 * wm * h
+            x += vm * cos(th) * h
+            y += vm * sin(th) * h
+            th0 += wm * h
+            odo += (vm if vm > 0.0 else -vm) * h
+            self.vl, self.vr, self.x, self.y, self.theta, self.odometer = vl, vr, x, y, th0, odo
+            return
         for _ in range(substeps):
             al = (cmd_l - vl) / tau
             al = am if al > am else (nam if al < nam else al)

@@ -44,7 +44,9 @@ from wingguard.radio.xbee import (
     RX_OVERHEAD,
     TX_OVERHEAD,
     receive_packet_frame,
+    rx_frame_of_sum,
     transmit_request_frame,
+    tx_frame_of_sum,
 )
 
 __all__ = [
@@ -344,7 +346,9 @@ class RadioChannel(SharedChannel):
         # chain, corruption and timing of every frame are those of SharedChannel: tests/test_fast_paths.py).
         cfg, link = self.cfg, self._link
         u_ge, u_loss, u_access, u_corrupt, u_pos, u_mask = link.next_draws()
-        frame = transmit_request_frame(payload, self.sent_by[0])
+        payload = bytes(payload)
+        psum = sum(payload)  # both frames' checksums take it
+        frame = tx_frame_of_sum(payload, psum, self.sent_by[0])
         self.sent_by[0] += 1
         self.sent += 1
         self.last_tx_frame = frame
@@ -368,7 +372,7 @@ class RadioChannel(SharedChannel):
             self.lost += 1
             self.lost_outage += outage
             return
-        rx_bytes = receive_packet_frame(payload, self.addresses[0])
+        rx_bytes = rx_frame_of_sum(payload, psum, self.addresses[0])
         if u_corrupt < cfg.corrupt_prob:
             i = int(u_pos * len(rx_bytes))
             rx_bytes = rx_bytes[:i] + bytes((rx_bytes[i] ^ (1 + int(u_mask * 255)),)) + rx_bytes[i + 1:]

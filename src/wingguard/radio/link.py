@@ -13,7 +13,8 @@ import math
 import numpy as np
 
 from wingguard.radio.channel import RadioChannel
-from wingguard.radio.payload import PayloadError, decode_payload, encode_payload, payload_ok
+from wingguard.radio.payload import (PayloadError, decode_checked, decode_payload, encode_fields, encode_payload,
+                                    payload_ok)
 from wingguard.radio.xbee import LEADER_ADDR64, FrameReader
 from wingguard.types import LeaderState
 
@@ -92,12 +93,17 @@ class WingmanRadio:
     def feed(self, data: bytes) -> list[LeaderState]:
         """Consume UART bytes; return the leader states they complete, in order."""
         states: list[LeaderState] = []
-        for payload in self.reader.feed(data):
-            try:
-                state = decode_payload(payload)
-            except PayloadError:
-                self.payload_errors += 1
-                continue
+        reader = self.reader
+        checked = reader.rf_check is payload_ok  # the reader has checked length and CRC: decode_payload cannot fail
+        for payload in reader.feed(data):
+            if checked:
+                state = decode_checked(payload)
+            else:
+                try:
+                    state = decode_payload(payload)
+                except PayloadError:
+                    self.payload_errors += 1
+                    continue
             if not plausible(state, self.last):
                 self.implausible += 1
                 continue
@@ -114,19 +120,6 @@ class WingmanRadio:
             self.received += 1
             states.append(state)
         return states
-
-
-class _Fields:
-    """A :class:`LeaderState`'s fields for :func:`encode_payload`, without the frozen dataclass's cost."""
-
-    __slots__ = ("t", "x", "y", "heading", "speed", "accel_cmd", "maneuver", "seq")
-
-    def __init__(self, t, x, y, heading, speed, accel_cmd, maneuver, seq) -> None:
-        self.t, self.x, self.y, self.heading, self.speed = t, x, y, heading, speed
-        self.accel_cmd, self.maneuver, self.seq = accel_cmd, maneuver, seq
-
-    def __repr__(self) -> str:
-        return "LeaderState(" + ", ".join(f"{k}={getattr(self, k)!r}" for k in self.__slots__) + ")"
 
 
 class LeaderRadio:
@@ -205,8 +198,11 @@ class LeaderRadio:
             nx, ny, nv = self._noise.pop()
             sp, sv = self.position_noise_std, self.speed_noise_std
             x, y, speed = x + sp * nx, y + sp * ny, speed + sv * nv
-        sent = (LeaderState if state else _Fields)(ts, x, y, heading, speed, accel_cmd, maneuver, self.seq)
-        self.channel.send(t, encode_payload(sent))
+        if state:
+            sent = LeaderState(ts, x, y, heading, speed, accel_cmd, maneuver, self.seq)
+            self.channel.send(t, encode_payload(sent))
+        else:  # the same bytes from the fields (payload.encode_fields)
+            self.channel.send(t, encode_fields(ts, x, y, heading, speed, accel_cmd, maneuver, self.seq))
         self.seq = (self.seq + 1) % SEQ_MODULUS
         self.sent += 1
         return sent if state else None

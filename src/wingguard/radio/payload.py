@@ -52,7 +52,9 @@ __all__ = [
     "T_RESOLUTION",
     "T_MAX",
     "encode_payload",
+    "encode_fields",
     "decode_payload",
+    "decode_checked",
 ]
 
 PAYLOAD_FORMAT = "<IfffffBH"
@@ -66,6 +68,7 @@ T_MAX = (2**32 - 1) * T_RESOLUTION  # s, largest time stamp that fits
 _T_MS_MAX = 2**32 - 1
 _pack = _STRUCT.pack
 _unpack = _STRUCT.unpack
+_unpack_from = _STRUCT.unpack_from
 
 
 class PayloadError(ValueError):
@@ -124,6 +127,30 @@ def encode_payload(state: LeaderState) -> bytes:
     except (struct.error, OverflowError) as exc:
         raise PayloadError(f"cannot encode {state!r}: {exc}") from None
     return body + _CRC.pack(binascii.crc_hqx(body, 0xFFFF))
+
+
+def encode_fields(t: float, x: float, y: float, heading: float, speed: float, accel_cmd: float, maneuver: int,
+                  seq: int) -> bytes:
+    """:func:`encode_payload` of ``LeaderState(t, x, y, heading, speed, accel_cmd, maneuver, seq)``, without the object.
+
+    The same checks and the same bytes (tests/test_fast_paths.py); a state
+    that does not fit goes through :func:`encode_payload`, which raises what
+    it always raised.
+    """
+    try:
+        t_ms = round(t * 1000.0)  # a non-finite t raises here: encode_payload below says which
+        if 0 <= t_ms <= _T_MS_MAX and 0 <= maneuver <= 0xFF and 0 <= seq <= 0xFFFF:
+            body = _pack(t_ms, x, y, heading, speed, accel_cmd, maneuver, seq)
+            return body + _CRC.pack(binascii.crc_hqx(body, 0xFFFF))
+    except Exception:  # noqa: BLE001 - the reference path raises the error, with its message
+        pass
+    return encode_payload(LeaderState(t, x, y, heading, speed, accel_cmd, maneuver, seq))
+
+
+def decode_checked(data: bytes) -> LeaderState:
+    """:func:`decode_payload` of a payload that passed :func:`payload_ok` (its length and CRC are not checked again)."""
+    t_ms, x, y, heading, speed, accel_cmd, maneuver, seq = _unpack_from(data)
+    return LeaderState(t_ms / 1000.0, x, y, heading, speed, accel_cmd, maneuver, seq)
 
 
 def decode_payload(data: bytes) -> LeaderState:

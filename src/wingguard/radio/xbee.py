@@ -187,6 +187,27 @@ def receive_packet_frame(payload: bytes, source64: int = LEADER_ADDR64, escaped:
     return _frame(head + payload, head_sum + sum(payload), escaped)
 
 
+def tx_frame_of_sum(payload: bytes, payload_sum: int, seq: int) -> bytes:
+    """:func:`transmit_request_frame` (escaped) of ``payload`` (bytes) whose byte sum the caller has taken.
+
+    The simulated channel writes a Transmit Request and, for each delivery, a
+    Receive Packet of the same payload: its sum is taken once for both. The
+    same bytes as :func:`transmit_request_frame` (tests/test_fast_paths.py).
+    """
+    fid = 1 + seq % 255  # frame_id_for(seq)
+    n = len(payload) + 14  # frame data: type, id, dest64, dest16, radius, options, RF data
+    return b"\x7e" + _escape(bytes((n >> 8, n & 0xFF, TRANSMIT_REQUEST, fid)) + _TX_HEAD + payload
+                             + bytes((0xFF - ((_TX_HEAD_SUM + fid + payload_sum) & 0xFF),)))
+
+
+def rx_frame_of_sum(payload: bytes, payload_sum: int, source64: int) -> bytes:
+    """:func:`receive_packet_frame` (escaped) of ``payload`` (bytes) whose byte sum the caller has taken."""
+    head, head_sum = _rx_head(source64)
+    n = len(payload) + 12  # frame data: type, source64, source16, options, RF data
+    return b"\x7e" + _escape(bytes((n >> 8, n & 0xFF)) + head + payload
+                             + bytes((0xFF - ((head_sum + payload_sum) & 0xFF),)))
+
+
 def digi_transmit_request_frame(payload: bytes, seq: int, escaped: bool = True) -> bytes:
     """:func:`transmit_request_frame` through digi-xbee's ``TransmitPacket`` (the reference of the fast path)."""
     packet = TransmitPacket(

@@ -455,7 +455,7 @@ def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict,
     inproc = type(backend) is InProcessBackend
     if inproc:
         fw, ports = backend.fw, backend.ports
-        load, fw_cycle, take_delay = ports.load_values, fw.cycle, fw.take_delay
+        load, fw_cycle, take_delay = ports.load_values, fw.cycle_values, fw.take_delay
     rows: list = []  # in process: tuples in _TRUTH_KEYS + _LOG_KEYS order; else dicts
     autopilot, L, W = world.autopilot, world.leader, world.wingman
     advance, truth, ping, uart, enc, head, pos = (world.advance, world.truth, world.ping, world.uart_bytes,
@@ -494,15 +494,13 @@ def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict,
                 kk, t_ping, echo, tof, row, k_ping, o_ping = p_st
                 if inproc:
                     load(echo, uart(world.t, 1), enc(1), head(1), pos(1))
-                    log = fw_cycle()
+                    log = fw_cycle()  # CycleLog's fields: t .. echo_time (as _LOG_KEYS), compute, event
                     d_l, d_r = ports.duty
                     set_duty(d_l, d_r, 1)
                     for payload in ports.sent:
                         world.broadcast(1, payload)
-                    rows.append(row + (log.t, log.z, log.c, log.zu, log.r_hat, log.u_hat, log.a_hat, log.var_r,
-                                       log.var_u, log.var_a, log.mode, log.v_cmd, log.omega_cmd, log.duty_left,
-                                       log.duty_right, log.radio_age, log.echo_time, log.compute * 1e6))
-                    event, delay = log.event, take_delay()
+                    rows.append(row + log[:17] + (log[17] * 1e6,))
+                    event, delay = log[18], take_delay()
                 else:
                     s = Sensed(kk, t_ping, echo, tof, uart(world.t, 1), enc(1), head(1), pos(1))
                     act = backend.cycle(s)

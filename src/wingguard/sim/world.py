@@ -17,7 +17,7 @@ from ..plant.motor import L298N
 from ..plant.robot import DiffDriveRobot
 from ..plant.ultrasonic import UltrasonicSensor
 from ..radio.channel import RadioChannel, SharedChannel
-from ..radio.link import LeaderRadio
+from ..radio.link import _RATE_EPS, LeaderRadio
 from ..radio.xbee import node_address
 from ..types import Echo, LeaderState
 
@@ -46,6 +46,9 @@ class _Normals:
             fresh = self.rng.standard_normal(_NAV_BLOCK).tolist()
             fresh.reverse()
             buf[:0] = fresh  # the remaining draws (at the end) come first
+        if n == 2:  # the readings' pairs (encoders, position fix)
+            pop = buf.pop
+            return [pop(), pop()]
         return [buf.pop() for _ in range(n)]
 
     def one(self) -> float:
@@ -261,7 +264,7 @@ class World:
         ap = self.autopilot
         ap.step(t, T)
         radio = self.leader_radio
-        if radio.due(t):  # leader_state()'s fields, without the object
+        if t * radio.rate + _RATE_EPS >= radio._next_tick:  # radio.due(t), inline; leader_state()'s fields, no object
             L = self.leader
             radio.broadcast(t, t, L.x, L.y, L.theta, 0.5 * (L.vl + L.vr), ap.accel_cmd, ap.maneuver)
         if self._lazy:
