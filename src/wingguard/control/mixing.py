@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from math import copysign
+
 from ..config import MotorConfig
-from .motor_map import duty_for_speed
 
 __all__ = ["mix"]
 
@@ -28,4 +29,16 @@ def mix(v: float, omega: float, wheel_base: float, v_max: float, motor: MotorCon
     room = v_max - abs(half)
     v = room if v > room else (-room if v < -room else v)
     vl, vr = v - half, v + half
-    return vl, vr, duty_for_speed(vl, motor), duty_for_speed(vr, motor)
+    # duty_for_speed(vl, motor), duty_for_speed(vr, motor), inline (the same operations)
+    spv, dead, span = motor.speed_per_volt, motor.deadband_voltage, motor.supply_voltage - motor.drop_voltage
+    if vl == 0.0:
+        dl = 0.0
+    else:
+        d = (abs(vl) / spv + dead) / span
+        dl = copysign(1.0 if 1.0 < d else d, vl)
+    if vr == 0.0:
+        dr = 0.0
+    else:
+        d = (abs(vr) / spv + dead) / span
+        dr = copysign(1.0 if 1.0 < d else d, vr)
+    return vl, vr, dl, dr

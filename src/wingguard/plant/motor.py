@@ -68,7 +68,8 @@ class L298N:
         float
             Steady-state wheel speed, m/s; zero inside the deadband.
         """
-        v = self.voltage(duty)
+        d = -1.0 if -1.0 > duty else duty  # self.voltage(duty), inline: min(max(duty, -1), 1) (d (V_s - V_d))
+        v = (1.0 if 1.0 < d else d) * self._v_full
         # v = sign(V) max(|V| - V_dead, 0) k_v
         above = abs(v) - self.cfg.deadband_voltage
         if above <= 0.0:

@@ -70,6 +70,9 @@ class UltrasonicSensor:
         self._half_cone = math.radians(cfg.cone_full_angle) / 2.0  # rad
         self._sigma = math.sqrt(cfg.noise_var)  # m
         self._no_echo = Echo(ticks=None, tick=cfg.timer_tick)
+        # the thresholds as plain attributes (read each cycle)
+        self._p_outlier, self._p_dropout = cfg.outlier_prob, cfg.dropout_prob
+        self._r_max, self._r_min = cfg.max_range, cfg.min_range
         self._i = _CHUNK
         self._u_outlier: list[float] = []
         self._r_outlier: list[float] = []  # m
@@ -112,26 +115,26 @@ class UltrasonicSensor:
             self._refill()
         i = self._i
         self._i = i + 1
-        cfg = self.cfg
-        if self._u_outlier[i] < cfg.outlier_prob:
+        if self._u_outlier[i] < self._p_outlier:
             r_m = self._r_outlier[i]  # m, spurious echo
         elif (
             abs(off_axis) > self._half_cone
-            or r_true > cfg.max_range
-            or r_true < cfg.min_range
-            or self._u_dropout[i] < cfg.dropout_prob
+            or r_true > self._r_max
+            or r_true < self._r_min
+            or self._u_dropout[i] < self._p_dropout
         ):
             return self._no_echo
         else:
             # z = r + v, v ~ N(0, R)
             r_m = r_true + self._noise[i]
         # n = round(2 r_m / (c dt)), at least one tick
-        ticks = round(2.0 * r_m / self._c / self._tick)
+        tick = self._tick
+        ticks = round(2.0 * r_m / self._c / tick)
         if ticks < 1:
             ticks = 1
-        if ticks * self._tick > self._timeout:
+        if ticks * tick > self._timeout:
             return self._no_echo
-        return Echo(ticks=ticks, tick=self._tick)
+        return Echo(ticks, tick)
 
     def echo_duration(self, echo: Echo) -> float:
         """Time the ranging cycle occupies in the cyclic executive.

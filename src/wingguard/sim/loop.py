@@ -239,9 +239,7 @@ class SensedPorts:
     def position(self) -> tuple[float, float]:
         return self._pos
 
-    @staticmethod
-    def perf() -> float:  # Clock: the host's, for the compute-time column only
-        return time.perf_counter()
+    perf = staticmethod(time.perf_counter)  # Clock: the host's, for the compute-time column only
 
 
 class InProcessBackend:

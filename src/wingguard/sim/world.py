@@ -160,7 +160,8 @@ class World:
     # -- outputs to the wingmen's hardware --------------------------------
     def truth(self, i: int = 1) -> tuple[float, float, float, float]:
         """Exact (r, u, a, off_axis) of link i (agent i-1 ahead of wingman i) now."""
-        self._sync(i - 1, i)
+        if self._lazy:
+            self._sync(i - 1, i)
         return relative_truth(self.agents[i - 1], self.agents[i])
 
     def ping(self, i: int = 1, rel: tuple[float, float, float, float] | None = None) -> Echo:
@@ -174,7 +175,8 @@ class World:
         if the caller has just taken it (the same state: it is not computed
         twice).
         """
-        self._sync(i - 1, i)
+        if self._lazy:
+            self._sync(i - 1, i)
         r, u, _, off = relative_truth(self.agents[i - 1], self.agents[i]) if rel is None else rel
         sensor = self.sensors[i - 1]
         c = sensor.speed_of_sound
@@ -219,20 +221,23 @@ class World:
         """Measured left/right wheel speeds of wingman i, m/s."""
         n0, n1 = self._nav[i - 1].take(2)
         std = self._enc_std
-        self._sync(i)
+        if self._lazy:
+            self._sync(i)
         w = self.agents[i]
         return w.vl + n0 * std, w.vr + n1 * std
 
     def heading(self, i: int = 1) -> float:
         """Wingman i's heading sensor, rad."""
-        self._sync(i)
+        if self._lazy:
+            self._sync(i)
         return self.agents[i].theta + self._nav[i - 1].one() * self._heading_std
 
     def position(self, i: int = 1) -> tuple[float, float]:
         """Wingman i's own localization (GNSS-like), m."""
         n0, n1 = self._nav[i - 1].take(2)
         std = self._pos_std
-        self._sync(i)
+        if self._lazy:
+            self._sync(i)
         w = self.agents[i]
         return w.x + n0 * std, w.y + n1 * std
 
@@ -240,7 +245,8 @@ class World:
     def set_duty(self, duty_left: float, duty_right: float, i: int = 1) -> None:
         """Wingman i's motor duties through the L298N: wheel speed targets (the wheel lag does the rest)."""
         m = self.motor
-        self._sync(i)
+        if self._lazy:
+            self._sync(i)
         self.agents[i].command(m.steady_speed(duty_left), m.steady_speed(duty_right))
 
     def set_wheel_speeds(self, v_left: float, v_right: float) -> None:
