@@ -52,6 +52,14 @@ def test_receive_packet_bytes_are_digis(payload, source, escaped):
     assert fast == xbee.digi_receive_packet_frame(payload, source, escaped=escaped)
 
 
+@settings(max_examples=400, deadline=None)
+@given(payload=any_payload, seq=st.integers(0, 2**20), source=addr64)
+def test_the_channels_frame_helpers_are_digis(payload, seq, source):
+    """The one-sum helpers of the simulated channel: the Transmit Request's length and the Receive Packet's bytes."""
+    assert xbee.tx_frame_len(payload, sum(payload), seq) == len(xbee.digi_transmit_request_frame(payload, seq))
+    assert xbee.rx_frame_of_sum(payload, sum(payload), source) == xbee.digi_receive_packet_frame(payload, source)
+
+
 def test_the_frames_the_project_sends_are_digis():
     """The simulated radio's own frames: leader payloads (v2, 29 bytes) of 300 broadcasts, as sent and received."""
     from wingguard.radio.link import LeaderRadio
@@ -299,3 +307,30 @@ def test_the_world_broadcasts_what_leader_radio_step_sends(scenario):
         assert fast.channel.last_tx_frame == ref.channel.last_tx_frame
         assert fast.uart_bytes(fast.t) == ref.uart_bytes(ref.t)
         assert (fast.t, fast.leader.x, fast.wingman.y) == (ref.t, ref.leader.x, ref.wingman.y)
+
+
+# -- the payload from fields, and the decode of a checked payload --------------------------------------
+
+_field_floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(-1e3, 1e3))
+
+
+@settings(max_examples=500, deadline=None)
+@given(t=st.one_of(st.floats(-1.0, 5e6), st.floats(allow_nan=True, allow_infinity=True)), x=_field_floats,
+       y=_field_floats, h=_field_floats, v=_field_floats, a=_field_floats, maneuver=st.integers(-2, 300),
+       seq=st.integers(-2, 70000))
+def test_encode_fields_is_encode_payload(t, x, y, h, v, a, maneuver, seq):
+    """The same bytes, or the same exception type and message, as encode_payload of the LeaderState."""
+    from wingguard.radio.payload import decode_checked, decode_payload, encode_fields, encode_payload
+    from wingguard.types import LeaderState
+
+    try:
+        want = encode_payload(LeaderState(t, x, y, h, v, a, maneuver, seq))
+    except Exception as exc:  # noqa: BLE001 - whatever it raises, encode_fields raises too
+        with pytest.raises(type(exc)) as got:
+            encode_fields(t, x, y, h, v, a, maneuver, seq)
+        assert str(got.value) == str(exc)
+        return
+    assert encode_fields(t, x, y, h, v, a, maneuver, seq) == want
+    assert payload_ok(want)
+    d, ref = decode_checked(want), decode_payload(want)
+    assert d == ref or (repr(d) == repr(ref))  # NaN fields: equal as written

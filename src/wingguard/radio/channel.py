@@ -46,7 +46,7 @@ from wingguard.radio.xbee import (
     receive_packet_frame,
     rx_frame_of_sum,
     transmit_request_frame,
-    tx_frame_of_sum,
+    tx_frame_len,
 )
 
 __all__ = [
@@ -172,9 +172,17 @@ class SharedChannel:
         self.lost_outage = 0  # (frame, link) losses in a scheduled outage
         self.corrupted = 0
         self.delivered = 0
-        self.last_tx_frame = b""
+        self._last_tx: bytes | tuple = b""  # the last Transmit Request, or (payload, seq) to build it from
         self.last_latency = float("nan")  # s from send to the last byte of the last delivered frame
         self._latency_sum = 0.0
+
+    @property
+    def last_tx_frame(self) -> bytes:
+        """The last Transmit Request written on a transmitter's UART (b"" before the first)."""
+        last = self._last_tx
+        if isinstance(last, tuple):
+            last = self._last_tx = transmit_request_frame(*last)
+        return last
 
     @property
     def mean_latency(self) -> float:
@@ -207,7 +215,7 @@ class SharedChannel:
         frame = transmit_request_frame(payload, self.sent_by[tx])
         self.sent_by[tx] += 1
         self.sent += 1
-        self.last_tx_frame = frame
+        self._last_tx = frame
         tx_done = max(t, self._tx_free[tx]) + len(frame) * self._byte_time
         self._tx_free[tx] = tx_done
         n = len(payload)
@@ -348,11 +356,11 @@ class RadioChannel(SharedChannel):
         u_ge, u_loss, u_access, u_corrupt, u_pos, u_mask = link.next_draws()
         payload = bytes(payload)
         psum = sum(payload)  # both frames' checksums take it
-        frame = tx_frame_of_sum(payload, psum, self.sent_by[0])
-        self.sent_by[0] += 1
+        seq = self.sent_by[0]
+        self._last_tx = (payload, seq)  # the Transmit Request is built only if someone looks at it
+        self.sent_by[0] = seq + 1
         self.sent += 1
-        self.last_tx_frame = frame
-        tx_done = max(t, self._tx_free[0]) + len(frame) * self._byte_time
+        tx_done = max(t, self._tx_free[0]) + tx_frame_len(payload, psum, seq) * self._byte_time
         self._tx_free[0] = tx_done
         n = len(payload)
         air = self._air_time.get(n)

@@ -187,25 +187,49 @@ def receive_packet_frame(payload: bytes, source64: int = LEADER_ADDR64, escaped:
     return _frame(head + payload, head_sum + sum(payload), escaped)
 
 
-def tx_frame_of_sum(payload: bytes, payload_sum: int, seq: int) -> bytes:
-    """:func:`transmit_request_frame` (escaped) of ``payload`` (bytes) whose byte sum the caller has taken.
+# API 2 escaping maps each byte on its own (0x7D first, and what it inserts is never special), so a frame's
+# escaped bytes are its pieces' escaped bytes one after the other: the fixed heads are escaped once
+_SPECIAL = b"\x7d\x7e\x11\x13"
+_BYTE = tuple(bytes((b,)) for b in range(256))
+_ESC_BYTE = tuple(_escape(bytes((b,))) for b in range(256))
 
-    The simulated channel writes a Transmit Request and, for each delivery, a
-    Receive Packet of the same payload: its sum is taken once for both. The
-    same bytes as :func:`transmit_request_frame` (tests/test_fast_paths.py).
+
+@lru_cache(maxsize=256)
+def _rx_prefix(source64: int, n_payload: int) -> tuple[bytes, int]:
+    """0x7E and the escaped length, type, source 64/16 and options of a Receive Packet; the frame data's sum so far."""
+    head, head_sum = _rx_head(source64)
+    n = n_payload + 12  # frame data: type, source64, source16, options, RF data
+    return b"\x7e" + _escape(bytes((n >> 8, n & 0xFF)) + head), head_sum
+
+
+@lru_cache(maxsize=256)
+def _tx_fixed_len(n_payload: int) -> int:
+    """Escaped bytes of a Transmit Request of ``n_payload`` bytes of RF data, but for its id, RF data and checksum."""
+    n = n_payload + 14
+    return 1 + len(_escape(bytes((n >> 8, n & 0xFF, TRANSMIT_REQUEST)) + _TX_HEAD))
+
+
+def tx_frame_len(payload: bytes, payload_sum: int, seq: int) -> int:
+    """``len(transmit_request_frame(payload, seq))`` (escaped), without building it; ``payload_sum`` = sum(payload).
+
+    Every special byte of the frame (in its length, id, RF data and
+    checksum, and in the fixed head) takes two bytes (tests/test_fast_paths.py).
     """
     fid = 1 + seq % 255  # frame_id_for(seq)
-    n = len(payload) + 14  # frame data: type, id, dest64, dest16, radius, options, RF data
-    return b"\x7e" + _escape(bytes((n >> 8, n & 0xFF, TRANSMIT_REQUEST, fid)) + _TX_HEAD + payload
-                             + bytes((0xFF - ((_TX_HEAD_SUM + fid + payload_sum) & 0xFF),)))
+    cks = 0xFF - ((_TX_HEAD_SUM + fid + payload_sum) & 0xFF)
+    return (_tx_fixed_len(len(payload)) + len(_ESC_BYTE[fid]) + 2 * len(payload)
+            - len(payload.translate(None, _SPECIAL)) + len(_ESC_BYTE[cks]))
 
 
 def rx_frame_of_sum(payload: bytes, payload_sum: int, source64: int) -> bytes:
-    """:func:`receive_packet_frame` (escaped) of ``payload`` (bytes) whose byte sum the caller has taken."""
-    head, head_sum = _rx_head(source64)
-    n = len(payload) + 12  # frame data: type, source64, source16, options, RF data
-    return b"\x7e" + _escape(bytes((n >> 8, n & 0xFF)) + head + payload
-                             + bytes((0xFF - ((head_sum + payload_sum) & 0xFF),)))
+    """:func:`receive_packet_frame` (escaped) of ``payload`` (bytes) whose byte sum the caller has taken.
+
+    The simulated channel writes a Transmit Request and, for each delivery, a
+    Receive Packet of the same payload: its sum is taken once for both. The
+    same bytes as :func:`receive_packet_frame` (tests/test_fast_paths.py).
+    """
+    prefix, head_sum = _rx_prefix(source64, len(payload))
+    return prefix + _escape(payload) + _ESC_BYTE[0xFF - ((head_sum + payload_sum) & 0xFF)]
 
 
 def digi_transmit_request_frame(payload: bytes, seq: int, escaped: bool = True) -> bytes:
