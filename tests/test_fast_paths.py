@@ -87,9 +87,11 @@ def test_unescape_is_digis_on_any_bytes(data):
 
 
 class _DigiReader(xbee.FrameReader):
-    """The frame reader as it was: each Receive Packet's RF data through digi-xbee's parser."""
+    """The frame reader as it was: each Receive Packet's RF data through digi-xbee's parser, every read
+    through the buffer (no shortcut for a read that is one whole frame)."""
 
     _rf_data = staticmethod(xbee.digi_rf_data)
+    _whole_frame_shortcut = False
 
 
 def _counters(r: xbee.FrameReader) -> tuple:
@@ -120,6 +122,8 @@ def uart_streams(draw):
             i = draw(st.integers(0, len(f) - 1))
             f = f[:i] + bytes((f[i] ^ draw(st.integers(1, 255)),)) + f[i + 1:]
         pieces.append(f)
+    if draw(st.booleans()):  # one read per frame, as the simulated UART mostly delivers them
+        return pieces
     stream = b"".join(pieces)
     cuts = sorted(draw(st.lists(st.integers(0, len(stream)), max_size=6)))
     return [stream[a:b] for a, b in zip([0] + cuts, cuts + [len(stream)])]
@@ -189,6 +193,24 @@ def test_robot_advance_and_kinematics_are_the_reference_bit_for_bit(v0, steps, t
         assert fast.kinematics() == ref.kinematics()
         fast.advance(dt, n)
         ref.advance(dt, n)
+        assert (fast.x, fast.y, fast.theta, fast.vl, fast.vr, fast.odometer) == \
+            (ref.x, ref.y, ref.theta, ref.vl, ref.vr, ref.odometer)
+
+
+@settings(max_examples=60, deadline=None)
+@given(v0=speeds, cl=speeds, turn=st.one_of(st.just(0.0), st.floats(-1.0, 1.0)), theta=st.floats(-7.0, 7.0),
+       dts=st.lists(st.floats(1e-3, 0.1), min_size=1, max_size=8))
+def test_robot_holding_its_wheels_is_the_reference_bit_for_bit(v0, cl, turn, theta, dts):
+    """Long on one command, the wheels converge until their lag steps round to nothing (the shortcut where
+    only the pose moves), straight (equal targets) and turning."""
+    cfg = load_scenario("paper").robot
+    fast, ref = DiffDriveRobot(cfg, 1.0, 2.0, theta, v0), _ReferenceRobot(cfg, 1.0, 2.0, theta, v0)
+    fast.command(cl, cl + turn)
+    ref.command(cl, cl + turn)
+    for k in range(400):
+        dt = dts[k % len(dts)]
+        fast.advance(dt)
+        ref.advance(dt)
         assert (fast.x, fast.y, fast.theta, fast.vl, fast.vr, fast.odometer) == \
             (ref.x, ref.y, ref.theta, ref.vl, ref.vr, ref.odometer)
 

@@ -112,6 +112,26 @@ class DiffDriveRobot:
             al = am if al > am else (nam if al < nam else al)
             ar = (cmd_r - vr) / tau
             ar = am if ar > am else (nam if ar < nam else ar)
+            if vl + al * h == vl and vr + ar * h == vr and vl != 0.0 and vr != 0.0:
+                # the wheels hold (their lag steps round to nothing; non-zero, so equal means the same bits): every
+                # sub-step has these v and omega, and only the pose moves, by the same operations
+                vm, wm = 0.5 * (v0 + v0), 0.5 * (w0 + w0)
+                hw, dth, dodo = 0.5 * wm * h, wm * h, (vm if vm > 0.0 else -vm) * h
+                if hw == 0.0:  # straight: th0 + (+-0) is the same angle at every sub-step
+                    th = th0 + hw
+                    dx, dy = vm * cos(th) * h, vm * sin(th) * h
+                    x = x + dx + dx + dx + dx
+                    y = y + dy + dy + dy + dy
+                    th0 = th0 + dth + dth + dth + dth
+                else:
+                    for _ in range(4):
+                        th = th0 + hw
+                        x += vm * cos(th) * h
+                        y += vm * sin(th) * h
+                        th0 += dth
+                odo = odo + dodo + dodo + dodo + dodo
+                self.x, self.y, self.theta, self.odometer = x, y, th0, odo
+                return
             vl += al * h
             vr += ar * h
             v1, w1 = 0.5 * (vl + vr), (vr - vl) / b

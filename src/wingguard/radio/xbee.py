@@ -261,9 +261,10 @@ def unescape(data: bytes) -> bytes:
     if len(parts) == 1:
         return parts[0]
     out = [parts[0]]
+    byte = _BYTE
     for part in parts[1:]:
         if part:
-            out.append(bytes((part[0] ^ 0x20,)))
+            out.append(byte[part[0] ^ 0x20])
             out.append(part[1:])
     return b"".join(out)
 
@@ -340,6 +341,8 @@ class FrameReader:
         Garbage bytes skipped outside any frame.
     """
 
+    _whole_frame_shortcut = True  # feed(): a read that is one whole frame skips the buffer (same result)
+
     def __init__(self, source64: int | None = None, max_length: int = 1024, rf_check=None) -> None:
         self.source64 = source64
         self.rf_check = rf_check
@@ -375,8 +378,19 @@ class FrameReader:
         list of bytes
             Payloads of the Receive Packets completed by ``data``, in order.
         """
-        self.bytes_in += len(data)
         buf = self._buf
+        if not buf and self._whole_frame_shortcut and data and data[0] == START and data.find(b"\x7e", 1) < 0:
+            # the common read: one whole frame, nothing before or after it. What the loop below does then,
+            # without the buffer (tests/test_fast_paths.py: this reader against digi-xbee's parser on any stream)
+            raw = unescape(data[1:])
+            if len(raw) >= 2:
+                length = (raw[0] << 8) | raw[1]
+                if 0 < length <= self.max_length and len(raw) == length + 3:
+                    self.bytes_in += len(data)
+                    self._in_garbage = False
+                    payload = self._check(raw, length + 3)
+                    return [] if payload is None else [payload]
+        self.bytes_in += len(data)
         buf += data
         out: list[bytes] = []
         while buf:
