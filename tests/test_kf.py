@@ -102,6 +102,15 @@ def test_gate_cannot_lock_out_a_real_jump():
     assert abs(kf.x[0] - 8.0) < 1.0
 
 
+@settings(max_examples=400, deadline=None)
+@given(prob=st.one_of(st.floats(1e-12, 1.0 - 1e-12), st.sampled_from([0.9999, 0.999, 0.99, 0.95])),
+       dof=st.integers(1, 4))
+def test_gate_threshold_is_scipy_stats_chi2_ppf_bit_for_bit(prob, dof):
+    from scipy.stats import chi2
+
+    assert gate_threshold(prob, dof) == float(chi2.ppf(prob, dof))
+
+
 def test_gate_threshold_is_chi_square_quantile():
     # chi-square(1) 95% quantile = 1.959964^2 = 3.841459 (normal quantile squared)
     assert gate_threshold(0.95) == pytest.approx(1.959963984540054**2, rel=1e-9)

@@ -21,13 +21,24 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import chi2
 
 __all__ = ["KalmanFilter", "SingerKF", "gate_threshold"]
 
 
 def gate_threshold(prob: float, dof: int = 1) -> float:
-    """Chi-square quantile used to gate the normalized innovation squared."""
+    """Chi-square quantile used to gate the normalized innovation squared.
+
+    scipy.stats.chi2.ppf(prob, dof) computes 2 gammaincinv(dof / 2, prob) for
+    0 < prob < 1: that is taken from scipy.special, imported here (importing
+    scipy.stats took two thirds of a ``wingguard run`` process's start-up);
+    the same values bit for bit (tests/test_kf.py compares the two).
+    """
+    if 0.0 < prob < 1.0:
+        from scipy.special import gammaincinv
+
+        return float(2 * gammaincinv(dof / 2, prob))
+    from scipy.stats import chi2
+
     return float(chi2.ppf(prob, dof))
 
 
