@@ -152,6 +152,11 @@ class WingmanFirmware:
         self._boot_z = None  # m, the previous echo while the filter waits to start
         self._boot_tol = 4.0 * math.sqrt(scn.filter_r) + 0.5  # m, ~2.8 sigma of a difference of two echoes
         self._need_cov = scn.guard.trigger == "probabilistic"  # only that trigger reads the full covariance
+        # read every cycle: plain attributes (the robot's wheel lag, acceleration and speed limits, wheel base)
+        r = scn.robot
+        self._tau, self._a_max, self._wheel_base, self._v_max = r.wheel_tau, r.max_wheel_accel, r.wheel_base, \
+            r.max_wheel_speed
+        self._censor = getattr(self.filter, "censor_reach", None) is not None  # filter.censor: Tobit on timeouts
 
     def _cov(self) -> tuple[float, ...]:
         """The estimate's covariance as P00 P01 P02 P11 P12 P22 (the KF family keeps it so)."""
@@ -203,8 +208,8 @@ class WingmanFirmware:
         f = self.filter
         r_prev = f.estimate[0] if f.initialized else math.nan
         # own speed and acceleration referred from the read (after the echo wait) to the trigger t
-        v_own, a_own = own_motion(0.5 * (vl + vr), 0.5 * (self.cmd[0] + self.cmd[1]), tof, self.robot.wheel_tau,
-                                  self.robot.max_wheel_accel)
+        cmd_l, cmd_r = self.cmd
+        v_own, a_own = own_motion(0.5 * (vl + vr), 0.5 * (cmd_l + cmd_r), tof, self._tau, self._a_max)
         c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own,
                            r_prev if r_prev == r_prev else (z or 0.0), self.aid_timeout)
         lost = f.initialized and (t - self.last_range_t > self.range_timeout + 1e-6
@@ -238,7 +243,7 @@ class WingmanFirmware:
         # pings in a row that gave the filter nothing: timed out, or an echo refused above (disagreeing with
         # the radio range while recovering, or the first of two while re-acquiring a lost track)
         self.timeouts = self.timeouts + 1 if z is None else 0
-        if getattr(f, "censor_reach", None) is not None:  # filter.censor: a timeout is "beyond reach"
+        if self._censor:  # filter.censor: a timeout is "beyond reach"
             f.step(z, c, zu, timeout=echo.ticks is None)
         else:
             f.step(z, c, zu)
@@ -258,7 +263,7 @@ class WingmanFirmware:
         # 5. wheel speed targets
         v, w = ap.command(mode, event is not None, r, u, leader, age, x, y, heading, radio_r,
                           math.nan if zu is None else zu)
-        v_l, v_r, d_l, d_r = mix(v, w, self.robot.wheel_base, self.robot.max_wheel_speed, self.motor)
+        v_l, v_r, d_l, d_r = mix(v, w, self._wheel_base, self._v_max, self.motor)
         # 6. motor duty
         self.motors.set_duty(d_l, d_r)
         self.cmd = (v_l, v_r)

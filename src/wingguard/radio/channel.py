@@ -360,13 +360,15 @@ class RadioChannel(SharedChannel):
         self._last_tx = (payload, seq)  # the Transmit Request is built only if someone looks at it
         self.sent_by[0] = seq + 1
         self.sent += 1
-        tx_done = max(t, self._tx_free[0]) + tx_frame_len(payload, psum, seq) * self._byte_time
+        free = self._tx_free[0]
+        tx_done = (free if free > t else t) + tx_frame_len(payload, psum, seq) * self._byte_time  # max(t, free)
         self._tx_free[0] = tx_done
         n = len(payload)
         air = self._air_time.get(n)
         if air is None:
             air = self._air_time[n] = air_time(n, cfg.air_bitrate)
-        start = max(tx_done, max(tx_done, self._own_air_free[0])) + u_access * cfg.access_delay_max
+        own = self._own_air_free[0]  # max(tx_done, max(tx_done, own)): the node's own last frame off the air
+        start = (own if own > tx_done else tx_done) + u_access * cfg.access_delay_max
         end = start + air
         self._own_air_free[0] = end
         outage = bool(self._outages) and self.in_outage(t)
@@ -386,13 +388,14 @@ class RadioChannel(SharedChannel):
             rx_bytes = rx_bytes[:i] + bytes((rx_bytes[i] ^ (1 + int(u_mask * 255)),)) + rx_bytes[i + 1:]
             link.corrupted += 1
             self.corrupted += 1
-        begin = max(end, self._rx_free[1])
-        self._rx_free[1] = begin + len(rx_bytes) * self._byte_time
+        free = self._rx_free[1]
+        begin = free if free > end else end  # max(end, free)
+        done = self._rx_free[1] = begin + len(rx_bytes) * self._byte_time
         self._rx_queue[1].append([begin, rx_bytes, 0, False])
         link.delivered += 1
         self.delivered += 1
-        self.last_latency = self._rx_free[1] - t
-        self._latency_sum += self.last_latency
+        latency = self.last_latency = done - t
+        self._latency_sum += latency
 
     def receive(self, t: float, rx: int = 1) -> bytes:
         """Read the wingman's UART: every byte received by time ``t`` not read yet (may end inside a frame)."""
