@@ -125,12 +125,7 @@ class LeaderAutopilot:
         lim = rate * dt
         dv = lim if dv > lim else (-lim if dv < -lim else dv)
         self.accel_cmd = dv / dt
-        v_ref = self.v_ref = self.v_ref + dv
-        w = self.omega_cmd = self._yaw_rate(t, dt)
-        robot = self.robot
-        half = 0.5 * w * robot.b
-        # robot.command(v_ref - half, v_ref + half), inline: the targets clipped to the speed limit
-        vm = robot.v_max
-        v_left, v_right = v_ref - half, v_ref + half
-        robot.cmd_l = vm if v_left > vm else (-vm if v_left < -vm else v_left)
-        robot.cmd_r = vm if v_right > vm else (-vm if v_right < -vm else v_right)
+        self.v_ref += dv
+        self.omega_cmd = self._yaw_rate(t, dt)
+        half = 0.5 * self.omega_cmd * self.robot.b
+        self.robot.command(self.v_ref - half, self.v_ref + half)
