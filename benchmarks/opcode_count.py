@@ -1,0 +1,76 @@
+"""CPython bytecode executed per closed-loop cycle, by function and by block (a load-independent cost measure).
+
+Run: python benchmarks/opcode_count.py [--scenario paper] [--seed 5] [--duration 30] [--top 15]
+     PYTHONPATH=<other checkout>/src python benchmarks/opcode_count.py   # the same count for another commit
+
+Traces one run with ``sys.settrace`` opcode events (slow: ~1 min for 30 s of
+``paper``) and counts the opcodes each code object executes. Unlike CPU time
+it does not move with a shared machine's load, so two commits compare
+exactly; it weighs every opcode alike (a float multiply as much as a call),
+so it is a proxy for where the interpreter spends its time, not a timing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import sys
+
+from wingguard.config import load_scenario
+from wingguard.sim.runner import run_closed_loop
+
+BLOCKS = (("firmware/", "firmware side"), ("estimation/", "firmware side"), ("guard/", "firmware side"),
+          ("control/", "firmware side"), ("plant/", "plant"), ("radio/", "radio (both ends)"),
+          ("sim/", "loop and world"))
+
+
+def block(filename: str) -> str:
+    path = filename.replace("\\", "/")
+    if "wingguard/" not in path:
+        return "outside wingguard"
+    rel = path.split("wingguard/", 1)[1]
+    return next((name for prefix, name in BLOCKS if rel.startswith(prefix)), "other wingguard")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="paper")
+    ap.add_argument("--seed", type=int, default=5)
+    ap.add_argument("--duration", type=float, default=30.0, help="simulated s (default 30)")
+    ap.add_argument("--top", type=int, default=15, help="functions listed (default 15)")
+    args = ap.parse_args(argv)
+    if args.duration <= 0.0:
+        print(f"--duration {args.duration}: expected a positive number of seconds", file=sys.stderr)
+        return 2
+    scn = load_scenario(args.scenario)
+    run_closed_loop(scn, 0, duration=1.0)  # warm: first-call imports and caches are not counted
+    counts: collections.Counter = collections.Counter()
+
+    def tracer(frame, event, arg):
+        frame.f_trace_opcodes = True
+        if event == "opcode":
+            counts[frame.f_code] += 1
+        return tracer
+
+    sys.settrace(tracer)
+    try:
+        run_closed_loop(scn, args.seed, duration=args.duration)
+    finally:
+        sys.settrace(None)
+    cycles = round(args.duration / scn.period)
+    total = sum(counts.values())
+    print(f"{args.scenario}, seed {args.seed}, {args.duration:g} s: {total / cycles:,.0f} opcodes per cycle")
+    blocks: collections.Counter = collections.Counter()
+    for code, n in counts.items():
+        blocks[block(code.co_filename)] += n
+    for name, n in blocks.most_common():
+        print(f"  {n / cycles:8,.0f}  {100 * n / total:5.1f}%  {name}")
+    print("functions:")
+    for code, n in counts.most_common(args.top):
+        where = code.co_filename.replace("\\", "/").split("wingguard/", 1)[-1]
+        print(f"  {n / cycles:8,.0f}  {100 * n / total:5.1f}%  {code.co_qualname} ({where})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
