@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import shlex
 import sys
 from pathlib import Path
@@ -26,8 +27,12 @@ def _cmd_campaign(args) -> int:
     from .spec import build_points
 
     scn = load_scenario(args.scenario)
+    if args.importance and args.splitting:
+        raise UsageError("--importance and --splitting are two estimators; choose one")
     if args.importance:
         return _cmd_importance(args, scn)
+    if args.splitting:
+        return _cmd_splitting(args, scn)
     filters = args.filters.split(",") if args.filters else [scn.filter.name]
     known = set(estimator_names())
     bad = [f for f in filters if f not in known]
@@ -106,6 +111,37 @@ def _cmd_importance(args, scn) -> int:
     return 0
 
 
+def _cmd_splitting(args, scn) -> int:
+    from .search.splitting import splitting_campaign
+
+    if args.sweep:
+        raise UsageError("--sweep cannot be combined with --splitting (the space is the scenario's [search])")
+    if args.filters and "," in args.filters:
+        raise UsageError(f"--filters {args.filters}: --splitting takes one filter")
+    if args.runs < 10:
+        raise UsageError(f"--runs must be at least 10 with --splitting (runs kept per replicate), got {args.runs}")
+    if args.replicates < 2:
+        raise UsageError(f"--replicates must be at least 2 (the interval is over replicates), got {args.replicates}")
+    budget = args.budget if args.budget is not None else 20 * args.runs
+    scn = _with_filter(scn, args.filters)
+    out = Path(args.out) if args.out else Path("campaigns") / f"{scn.name}-splitting-{args.runs}-s{args.seed}"
+    s = splitting_campaign(scn, args.runs, out, replicates=args.replicates, k=args.split_k, budget=budget,
+                           seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+                           cmd=_command_line("wingguard campaign --splitting"))
+    lo, hi = s["ci95"]
+    print(f"{scn.name} | {scn.filter.name}, {s['trigger']} trigger: {s['method']}, "
+          f"{s['runs_kept']} runs kept, k = {s['k']}")
+    for r in s["replicates"]:
+        est = f"P(breach) = {r['estimate']:.3e}" if r["estimate"] is not None else \
+            f"stopped at level {r['level']:.3f} m, P(margin < level) = {math.exp(r['log_p_level']):.3e}"
+        print(f"  replicate {r['replicate'] + 1}: {r['status']}, {r['runs']} runs, {len(r['levels'])} levels; {est}")
+    value = s.get("p_breach", s.get("p_bound"))
+    print(f"{s['quantity']} = {value:.3e} (95% CI {lo:.3e}..{hi:.3e}, {s['interval']}); "
+          f"{s['breaching_runs']} breaching runs of {s['runs_total']}; min separation {s['min_separation']:.3f} m")
+    print(f"{s['runs_total']} runs; {s['elapsed_s']:.1f} s; wrote {out}/ (splitting.json, samples.csv, splitting.png)")
+    return 0
+
+
 def _cmd_falsify(args) -> int:
     from ..sim.runner import run_closed_loop
     from .search.falsify import falsify
@@ -175,7 +211,17 @@ def add_commands(sub) -> None:
     c.add_argument("--ce-runs", type=int, default=200, help="--importance: runs per cross-entropy level (default 200)")
     c.add_argument("--ce-levels", type=int, default=5,
                    help="--importance: at most this many cross-entropy levels; 0 = plain Monte Carlo over the space")
-    c.add_argument("--seed", type=int, default=0, help="--importance: sampling and run seed (default 0)")
+    c.add_argument("--seed", type=int, default=0,
+                   help="--importance/--splitting: sampling and run seed (default 0)")
+    c.add_argument("--splitting", action="store_true",
+                   help="estimate P(breach) over the scenario's [search] space by adaptive multilevel splitting "
+                   "over the runs' noise (--runs runs kept per replicate)")
+    c.add_argument("--replicates", type=int, default=4,
+                   help="--splitting: independent replicates; the interval is over them (default 4)")
+    c.add_argument("--split-k", type=int, default=None,
+                   help="--splitting: runs killed per level at least (default --runs / 10)")
+    c.add_argument("--budget", type=int, default=None,
+                   help="--splitting: runs per replicate at most, the first --runs included (default 20 x --runs)")
     c.set_defaults(func=_cmd_campaign)
 
     f = sub.add_parser("falsify", help="search the scenario's [search] space for the worst case (CMA-ES, STL robustness)")

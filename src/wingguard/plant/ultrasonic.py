@@ -91,6 +91,10 @@ class UltrasonicSensor:
         self._noise = (self._sigma * v).tolist()
         self._i = 0
 
+    def drop_drawn(self) -> None:
+        """Forget the draws fetched ahead: the next measurement refills from the generator."""
+        self._i = _CHUNK
+
     def measure(self, r_true: float, off_axis: float) -> Echo:
         """Run one trigger-and-wait cycle.
 

@@ -282,7 +282,8 @@ class InProcessBackend:
 
 
 def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
-             guard_enabled: bool = True, duration: float | None = None, progress=None) -> RunRecord:
+             guard_enabled: bool = True, duration: float | None = None, progress=None,
+             branches: tuple = ()) -> RunRecord:
     """Run one scenario in closed loop with the firmware behind ``backend``.
 
     Parameters
@@ -302,6 +303,11 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
         Override the scenario duration (short mode), s.
     progress : callable, optional
         Called with the cycle index every 100 cycles.
+    branches : sequence of (agent, cycle, seed)
+        Branch points of multilevel splitting: right after wingman ``agent``
+        finishes its firmware cycle ``cycle``, the world's noise restarts
+        from ``seed`` (:meth:`World.reseed`); several at the same point: the
+        last one counts. Empty (the default): the run is the seed's.
 
     Returns
     -------
@@ -392,6 +398,8 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
                 if act.event is not None:
                     events[i - 1].append(act.event)
                 done[i - 1] = kk + 1
+                if branch_at and (i, kk) in branch_at:
+                    world.reseed(branch_at[(i, kk)])
                 if kk + 1 < n:  # its next cycle: one period after this one started, or later if it asked
                     at(k_ping, o_ping + T + act.delay_next, (PING, i, None))
             if k == n:
@@ -405,10 +413,12 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
             if progress is not None and k % 100 == 0:
                 progress(k)
 
+    branch_at = {(int(a), int(c)): int(b) for a, c, b in branches}  # the last of several at one point counts
     k, queue = 0, []
     try:
         if N == 1 and PAIR_FAST_PATH:  # the pair: the same events without the heap (:func:`_run_pair`)
-            _run_pair(world, backends[0], n, T, phases[0], cols[0], events[0], done, progress)
+            _run_pair(world, backends[0], n, T, phases[0], cols[0], events[0], done, progress,
+                      {c: b for (a, c), b in branch_at.items() if a == 1})
         else:
             chain_loop()
     except BackendStopped as exc:
@@ -438,7 +448,7 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
 
 
 def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict, events: list, done: list,
-              progress) -> None:
+              progress, branch_at: dict | None = None) -> None:
     """:func:`run_loop`'s event loop for one wingman, without the heap.
 
     One wingman has one pending event at a time (its ping, then the end of its
@@ -461,6 +471,8 @@ def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict,
     advance, truth, ping, uart, enc, head, pos = (world.advance, world.truth, world.ping, world.uart_bytes,
                                                   world.encoders, world.heading, world.position)
     set_duty = world.set_duty
+    branch_at = branch_at or {}
+    k_branch = min(branch_at, default=-1)  # the next cycle after which the noise restarts (-1: none)
     # the pending event: (period, offset s into it, kind, state)
     p_k, p_o, p_kind, p_st = 0, phase, PING, None
     while p_o >= T:
@@ -515,6 +527,9 @@ def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict,
                 if event is not None:
                     events.append(event)
                 done[0] = kk + 1
+                if kk == k_branch:
+                    world.reseed(branch_at[kk])
+                    k_branch = min((c for c in branch_at if c > kk), default=-1)
                 if kk + 1 < n:  # its next cycle: one period after this one started, or later if it asked
                     p_k, p_o, p_kind = k_ping, o_ping + T + delay, PING
                     while p_o >= T:

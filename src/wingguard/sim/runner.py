@@ -17,7 +17,7 @@ __all__ = ["RunRecord", "run_closed_loop", "truth_columns", "TIMESERIES_COLUMNS"
 
 
 def run_closed_loop(scn: Scenario, seed: int, filter_name: str | None = None, guard_enabled: bool = True,
-                    duration: float | None = None, progress=None) -> RunRecord:
+                    duration: float | None = None, progress=None, branches: tuple = ()) -> RunRecord:
     """Run one closed-loop scenario in process.
 
     Parameters
@@ -33,6 +33,8 @@ def run_closed_loop(scn: Scenario, seed: int, filter_name: str | None = None, gu
         Override the scenario duration (short mode), s.
     progress : callable, optional
         Called with the cycle index every 100 cycles.
+    branches : sequence of (agent, cycle, seed)
+        Noise restarts of multilevel splitting (:func:`~wingguard.sim.loop.run_loop`).
 
     Raises
     ------
@@ -41,7 +43,7 @@ def run_closed_loop(scn: Scenario, seed: int, filter_name: str | None = None, gu
     """
     backends = [InProcessBackend() for _ in range(scn.formation.wingmen)]
     rec = run_loop(scn, seed, backends, filter_name=filter_name, guard_enabled=guard_enabled,
-                   duration=duration, progress=progress)
+                   duration=duration, progress=progress, branches=branches)
     if rec.outcome == "interrupted":
         raise KeyboardInterrupt
     return rec

@@ -160,6 +160,34 @@ class World:
         self._sync(i - 1, i)
         return relative_truth(self.agents[i - 1], self.agents[i])
 
+    def reseed(self, seed: int) -> None:
+        """Fresh noise from this instant on: multilevel splitting's branch point.
+
+        Every random generator of the plant (ultrasonic sensors, navigation
+        and encoder noise, the leader's broadcast noise, every radio link)
+        restarts from a child of ``SeedSequence([seed, 0x5B1])``, and the
+        draws already fetched in blocks are dropped, so nothing drawn after
+        this call repeats the stream it replaces. Everything that happened
+        before stays as it was: a run replayed with the same seed up to here
+        is in the same state, and its future is a new draw of the noise.
+        """
+        gens, seen = [], set()
+        for g in ([s._rng for s in self.sensors] + [nav.rng for nav in self._nav] + [self.leader_radio._rng]
+                  + [link.rng for links in self.channel.links.values() for _, link in links]):
+            if g is not None and id(g) not in seen:
+                seen.add(id(g))
+                gens.append(g)
+        for g, child in zip(gens, np.random.SeedSequence([int(seed), 0x5B1]).spawn(len(gens))):
+            g.bit_generator.state = np.random.PCG64(child).state
+        for s in self.sensors:
+            s.drop_drawn()
+        for nav in self._nav:
+            nav.buf = []
+        self.leader_radio._noise = []
+        for links in self.channel.links.values():
+            for _, link in links:
+                link.draws = []
+
     def ping(self, i: int = 1, rel: tuple[float, float, float, float] | None = None) -> Echo:
         """Trigger wingman i's ultrasonic sensor now; the echo reflects at t + tof/2.
 

@@ -45,31 +45,46 @@ class Space:
         return {k: float(v) for k, v in zip(self.keys, x)}
 
 
-def _evaluate_one(scn: Scenario, point: dict, seed: int, limit: float) -> dict:
+def descent(r: np.ndarray, r_safe: float) -> list[tuple[float, int]]:
+    """The running minimum of ``r - r_safe`` where it falls: (value, cycle) at each new minimum, in order."""
+    out, low = [], math.inf
+    for k, x in enumerate((np.asarray(r, float) - r_safe).tolist()):
+        if x < low:
+            low = x
+            out.append((x, k))
+    return out
+
+
+def _evaluate_one(scn: Scenario, point: dict, seed: int, limit: float, branches: tuple = ()) -> dict:
     s = apply_search_point(scn, point)
-    rec = run_closed_loop(s, seed)
+    rec = run_closed_loop(s, seed, branches=branches)
     summ = summarize(rec)
     d = rec.data
     rho_sep, rho_ev = robustness(d["t"], d["r_true"], d["mode"], s.guard.r_safe, limit, s.period)
     longest = max((e["end"] - e["start"] for e in summ["evasions"]), default=0.0)
-    return {"seed": seed, "point": point, "ok": True, "error": None,
-            "min_separation": float(summ["min_separation"]), "breached": summ["breaches"] > 0,
-            "first_breach": summ["first_breach"], "rho": rho_sep, "rho_evasion": rho_ev,
-            "n_evasions": len(summ["evasions"]), "longest_evasion": round(float(longest), 3)}
+    row = {"seed": seed, "point": point, "ok": True, "error": None,
+           "min_separation": float(summ["min_separation"]), "breached": summ["breaches"] > 0,
+           "first_breach": summ["first_breach"], "rho": rho_sep, "rho_evasion": rho_ev,
+           "n_evasions": len(summ["evasions"]), "longest_evasion": round(float(longest), 3)}
+    if branches:
+        row["branches"] = [list(b) for b in branches]
+    row["descent"] = descent(d["r_true"], s.guard.r_safe)
+    return row
 
 
-def evaluate_batch(scn: Scenario, jobs: list[tuple[int, dict, int]], limit: float) -> list[dict]:
-    """Run (index, point, seed) jobs, guard on; a run that raises becomes a row with its error (rho = nan)."""
+def evaluate_batch(scn: Scenario, jobs: list[tuple], limit: float) -> list[dict]:
+    """Run (index, point, seed[, branches]) jobs, guard on; a run that raises becomes a row with its error
+    (rho = nan). ``branches``: the noise restarts of multilevel splitting, ((agent, cycle, seed), ...)."""
     rows = []
-    for idx, point, seed in jobs:
+    for idx, point, seed, *more in jobs:
         try:
-            row = _evaluate_one(scn, point, seed, limit)
+            row = _evaluate_one(scn, point, seed, limit, tuple(more[0]) if more else ())
         except Exception as exc:  # recorded, and the search goes on
             tb = traceback.extract_tb(exc.__traceback__)
             where = f" (at {tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
             row = {"seed": seed, "point": point, "ok": False, "error": f"{type(exc).__name__}: {exc}{where}",
                    "min_separation": math.nan, "breached": False, "first_breach": None, "rho": math.nan,
-                   "rho_evasion": math.nan, "n_evasions": 0, "longest_evasion": math.nan}
+                   "rho_evasion": math.nan, "n_evasions": 0, "longest_evasion": math.nan, "descent": []}
         row["index"] = idx
         rows.append(row)
     return rows
@@ -122,7 +137,7 @@ class Evaluator:
                 got[r["index"]] = r
             if self.progress is not None:
                 self.progress(len(rows))
-        return [got[idx] for idx, _, _ in jobs]
+        return [got[job[0]] for job in jobs]
 
 
 def point_json(point: dict) -> str:
