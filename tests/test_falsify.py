@@ -11,6 +11,7 @@ from wingguard.campaign.search.falsify import scenario_toml
 from wingguard.campaign.search.robustness import evade_age, robustness, robustness_closed_form
 from wingguard.cli import main
 from wingguard.config import ScenarioError, apply_search_point, load_scenario
+from wingguard.sim.runner import run_closed_loop
 
 GOOD = """
 name = "t"
@@ -173,13 +174,13 @@ def test_search_is_reproducible_and_writes_its_outputs(short_search):
         assert float(r["rho"]) == pytest.approx(float(r["min_separation"]) - 10.0, abs=1e-9)
         assert (r["breached"] == "True") == (float(r["rho"]) < 0)
         assert float(r["rho_evasion"]) == pytest.approx(4.0 - float(r["longest_evasion"]), abs=1e-6)
-    # every evaluation is at a point of its own (CMA-ES moved, the neighbours stepped off the incumbent)
-    assert len({r["leader.decel"] for r in rows}) == 14
-    # 4 design points, then generations of 4 CMA-ES points and 2 neighbours (the last one cut at the budget)
-    assert [r["source"] for r in rows] == ["init"] * 4 + (["cma"] * 4 + ["neighbour"] * 2) + ["cma"] * 4
+    # 4 design points, then a generation of 4 CMA-ES points, 2 neighbours and 4 branches (the budget)
+    assert [r["source"] for r in rows] == ["init"] * 4 + ["cma"] * 4 + ["neighbour"] * 2 + ["branch"] * 4
+    # every other evaluation is at a point of its own (CMA-ES moved, the neighbours stepped off the incumbent)
+    assert len({r["leader.decel"] for r in rows[:10]}) == 10
     for i, r in enumerate(rows):
-        if r["source"] != "neighbour":  # fresh noise: evaluation i (0-based) runs with seed S * 1e6 + i
-            assert int(r["seed"]) == 3 * 1_000_000 + i
+        if r["source"] in ("init", "cma"):  # fresh noise: evaluation i (0-based) runs with seed S * 1e6 + i
+            assert int(r["seed"]) == 3 * 1_000_000 + i and r["branches"] == ""
     # a neighbour keeps the run seed of the lowest robustness found before its generation (the design, rows 0-3)
     inc = min(rows[:4], key=lambda r: float(r["rho"]))
     assert {r["seed"] for r in rows[8:10]} == {inc["seed"]}
@@ -187,6 +188,21 @@ def test_search_is_reproducible_and_writes_its_outputs(short_search):
     for r in rows[8:10]:  # and steps off the incumbent's point by about 0.05 of each range
         steps = [abs(float(r[k]) - float(inc[k])) / v for k, v in span.items()]
         assert max(steps) > 0 and max(steps) < 0.3
+
+
+def test_branches_replay_the_incumbent_to_before_its_closest_approach(short_search):
+    path, (a, _) = short_search
+    rows = list(csv.DictReader((a / "evaluations.csv").open()))
+    inc = min(rows[:4], key=lambda r: float(r["rho"]))  # the lowest robustness before the branches' generation
+    point = {k: float(inc[k]) for k in ("leader.decel", "radio.outage_start", "radio.outage_length")}
+    rec = run_closed_loop(apply_search_point(load_scenario(path), point), int(inc["seed"]))
+    closest = int(np.argmin(rec.data["r_true"]))  # its closest approach, from its own time series
+    branches = [r for r in rows if r["source"] == "branch"]
+    assert {r["seed"] for r in branches} == {inc["seed"]}
+    assert all(all(r[k] == inc[k] for k in point) for r in branches)
+    cycles = [int(r["branches"].split(":")[0]) for r in branches]
+    assert cycles == [max(0, closest - lead) for lead in (5, 10, 20, 40)]
+    assert len({r["branches"] for r in branches}) == 4
 
 
 def test_initial_design_is_a_stratified_sobol_net(short_search):
@@ -206,7 +222,8 @@ def test_worst_toml_is_a_plain_scenario_that_run_replays(short_search, tmp_path)
     assert worst.search is None
     rows = list(csv.DictReader((a / "evaluations.csv").open()))
     assert s["worst_seed"] == int(rows[s["worst_evaluation"] - 1]["seed"])
-    assert main(["run", str(a / "worst.toml"), "--seed", str(s["worst_seed"]), "--no-plots",
+    branch = [x for _, c, b in s["worst_branches"] for x in ("--branch", f"{c}:{b}")]
+    assert main(["run", str(a / "worst.toml"), "--seed", str(s["worst_seed"]), *branch, "--no-plots",
                  "--out", str(tmp_path / "r")]) == 0
     replay = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert replay["min_separation"] == s["worst_min_separation"]

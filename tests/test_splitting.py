@@ -18,6 +18,7 @@ from wingguard.cli import main
 from wingguard.config import load_scenario
 from wingguard.sim import loop
 from wingguard.sim.runner import run_closed_loop
+from wingguard.sim.summary import summarize
 
 # --- a toy process with the simulator's branching semantics -------------------------------------------
 
@@ -207,3 +208,21 @@ def test_splitting_refuses_bad_input(capsys):
     assert main(["campaign", "convoy", "--splitting", "--runs", "20"]) == 2
     err = capsys.readouterr().err
     assert "formation.wingmen = 4" in err and len(err.strip().splitlines()) == 1
+
+
+def test_run_branch_replays_and_is_recorded_and_bad_values_are_refused(tmp_path, capsys):
+    scn = load_scenario("paper").with_overrides(duration=20.0)
+    assert main(["run", "paper", "--duration", "20", "--seed", "2", "--branch", "50:7", "--branch", "120:8",
+                 "--no-plots", "--out", str(tmp_path / "r")]) == 0
+    s = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert s["branches"] == [[1, 50, 7], [1, 120, 8]]
+    rec = run_closed_loop(scn, 2, branches=[(1, 50, 7), (1, 120, 8)])
+    assert s["min_separation"] == pytest.approx(float(rec.data["r_true"].min()), abs=1e-9)
+    assert "branches" not in summarize(run_closed_loop(scn, 2))  # a seed's own run keeps its summary as it was
+    for bad, expect in (("50", "expected CYCLE:SEED"), ("a:1", "expected CYCLE:SEED"), ("-3:1", "expected CYCLE:SEED"),
+                        ("199:1", "cycle 199 leaves nothing to branch")):
+        assert main(["run", "paper", "--duration", "20", f"--branch={bad}", "--no-plots",
+                     "--out", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert expect in err and "\n" not in err, err
+        assert not (tmp_path / "x").exists()

@@ -43,6 +43,21 @@ def int_range(lo: int, hi: int):
 
 
 SEED = int_range(0, 2**63 - 1)  # the HIL hello carries the seed as int64
+
+
+def branch_point(text: str) -> tuple[int, int]:
+    """``CYCLE:SEED`` of ``wingguard run --branch``: both integers >= 0."""
+    cycle, sep, seed = text.partition(":")
+    try:
+        c, b = int(cycle, 10), int(seed, 10)
+    except ValueError:
+        c = b = -1
+    if not sep or c < 0 or not 0 <= b <= 2**63 - 1:
+        raise argparse.ArgumentTypeError(f"expected CYCLE:SEED, two integers >= 0, got {text[:40]!r}")
+    return c, b
+
+
+branch_point.__name__ = "branch point"
 RUNS = int_range(1, 100_000)
 WORKERS = int_range(1, 256)
 

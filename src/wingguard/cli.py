@@ -14,7 +14,7 @@ from pathlib import Path
 
 from . import __version__
 from .config import ScenarioError, list_scenarios, load_scenario
-from .argtypes import RUNS, SEED, WORKERS, check_duration, finite_float, int_range, positive_float  # noqa: F401 (re-exported)
+from .argtypes import RUNS, SEED, WORKERS, branch_point, check_duration, finite_float, int_range, positive_float  # noqa: F401 (re-exported)
 from .errors import UsageError, probe_writable
 
 __all__ = ["main", "UsageError"]
@@ -162,10 +162,15 @@ def _cmd_run(args) -> int:
     if args.wingmen is not None:
         scn = scn.with_overrides(**{"formation.wingmen": args.wingmen})
     check_duration(scn, args.duration)
+    n_cycles = int(round((args.duration or scn.duration) / scn.period))
+    for c, b in args.branch or ():
+        if c >= n_cycles - 1:
+            raise UsageError(f"--branch {c}:{b}: cycle {c} leaves nothing to branch; the run's cycles are "
+                             f"0..{n_cycles - 1}")
     out = run_out_dir(args.out, scn.name, args.seed, not args.no_guard)  # refuse before minutes of work, not after
     try:
         rec = run_closed_loop(scn, args.seed, filter_name=args.filter, guard_enabled=not args.no_guard,
-                              duration=args.duration)
+                              duration=args.duration, branches=[(1, c, b) for c, b in args.branch or ()])
     except (UnknownEstimator, InLoopFilterError) as exc:
         where = f"--filter {args.filter}" if args.filter else f"{args.scenario}: filter.name {scn.filter.name!r}"
         raise UsageError(f"{where}: {exc}") from None
@@ -256,6 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=positive_float, help="override the scenario duration, s")
     r.add_argument("--wingmen", type=int_range(1, 16), metavar="N",
                    help="a chain of N wingmen, 1..16 (default: the scenario's formation.wingmen)")
+    r.add_argument("--branch", type=branch_point, action="append", metavar="CYCLE:SEED",
+                   help="after wingman 1's cycle CYCLE, draw the noise from SEED (repeatable): replays a run of "
+                   "'campaign --splitting' or 'falsify' (their samples.csv/evaluations.csv list these)")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.set_defaults(func=_cmd_run)
 

@@ -157,6 +157,8 @@ def _cmd_falsify(args) -> int:
         raise UsageError(f"--init must be at least 0, got {args.init}")
     if args.neighbours < 0:
         raise UsageError(f"--neighbours must be at least 0, got {args.neighbours}")
+    if args.branches < 0:
+        raise UsageError(f"--branches must be at least 0, got {args.branches}")
     if not 0.0 < args.sigma0 <= 1.0:
         raise UsageError(f"--sigma0 must be in (0, 1] (units of each range), got {args.sigma0}")
     if scn.search is None:
@@ -165,8 +167,9 @@ def _cmd_falsify(args) -> int:
     out = Path(args.out) if args.out else Path("campaigns") / f"{scn.name}-falsify-s{args.seed}"
     s = falsify(scn, args.budget, args.seed, out, workers=args.workers, scheduler=args.scheduler,
                 popsize=args.popsize, until_breach=args.until_breach, fixed_noise=args.fixed_noise,
-                init=args.init, neighbours=args.neighbours, sigma0=args.sigma0, cmd=_command_line("wingguard falsify"))
-    rec = run_closed_loop(s["_worst_scenario"], s["worst_seed"])
+                init=args.init, neighbours=args.neighbours, sigma0=args.sigma0, branches=args.branches,
+                cmd=_command_line("wingguard falsify"))
+    rec = run_closed_loop(s["_worst_scenario"], s["worst_seed"], branches=[tuple(b) for b in s["worst_branches"]])
     replayed = float(rec.data["r_true"].min())
     point = ", ".join(f"{k} = {v:.4g}" for k, v in s["worst_point"].items())
     verdict = (f"BREACH found at evaluation {s['first_breach_evaluation']}" if s["breach_found"]
@@ -177,7 +180,7 @@ def _cmd_falsify(args) -> int:
           f"(min separation {s['worst_min_separation']:.3f} m, r_safe {scn.guard.r_safe:g} m)")
     print(f"worst point: {point}; longest evasion there {s['worst_longest_evasion']:.1f} s "
           f"(evasion spec robustness {s['worst_rho_evasion']:+.1f} s; min over the search {s['min_rho_evasion']:+.1f} s)")
-    print(f"replayed {out / 'worst.toml'} --seed {s['worst_seed']}: min separation {replayed:.3f} m "
+    print(f"replayed: {s['replay']}: min separation {replayed:.3f} m "
           f"({'identical' if replayed == s['worst_min_separation'] else 'DIFFERENT'})")
     print(f"{s['failed_evaluations']} failed evaluations; {s['elapsed_s']:.1f} s; wrote {out}/ "
           "(falsify.json, evaluations.csv, worst.toml, robustness.png)")
@@ -186,7 +189,7 @@ def _cmd_falsify(args) -> int:
 
 def add_commands(sub) -> None:
     """Register ``campaign`` on the CLI's subparsers."""
-    from .search.falsify import INIT, NEIGHBOURS, SIGMA0
+    from .search.falsify import BRANCHES, INIT, NEIGHBOURS, SIGMA0
 
     c = sub.add_parser("campaign", help="Monte Carlo safety campaign on Dask (guarded vs unguarded twins)",
                        description="Run every seed twice, with the guard and without, for each sweep point and "
@@ -242,6 +245,9 @@ def add_commands(sub) -> None:
                    help=f"CMA-ES initial step, in units of each range (default {SIGMA0})")
     f.add_argument("--neighbours", type=int, default=NEIGHBOURS,
                    help=f"evaluations per generation near the incumbent, with its run seed (default {NEIGHBOURS})")
+    f.add_argument("--branches", type=int, default=BRANCHES,
+                   help=f"evaluations per generation that replay the closest miss and draw new noise shortly "
+                   f"before its closest approach (default {BRANCHES}; 0 = none)")
     f.add_argument("--until-breach", action="store_true", help="stop after the generation with the first breach")
     f.set_defaults(func=_cmd_falsify)
 

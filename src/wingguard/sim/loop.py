@@ -139,6 +139,7 @@ class RunRecord:
     outcome: str = "complete"  # complete | interrupted | the backend's BackendStopped outcome
     message: str = ""
     chain: list = field(default_factory=list)  # per wingman i = 1..N: AgentRecord (data above = wingman 1's)
+    branches: tuple = ()  # noise restarts (agent, cycle, seed) of multilevel splitting; () for a seed's own run
 
 
 @dataclass
@@ -444,7 +445,7 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
         first.stats["radio_collisions"] = world.channel.collisions
     return RunRecord(scn, seed, first.filter_name, guard_enabled, first.data, first.events, first.stats,
                      complete=outcome == "complete", backend=backends[0].name, outcome=outcome, message=message,
-                     chain=chain if N > 1 else [])
+                     chain=chain if N > 1 else [], branches=tuple(tuple(int(x) for x in b) for b in branches))
 
 
 def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict, events: list, done: list,

@@ -149,6 +149,7 @@ def summarize(rec: RunRecord, warmup: float = 2.0) -> dict:
     out = {
         "scenario": scn.name,
         "seed": rec.seed,
+        **({"branches": [list(b) for b in rec.branches]} if getattr(rec, "branches", ()) else {}),
         "filter": rec.filter_name,
         "guard": rec.guard_enabled,
         "complete": rec.complete,

@@ -29,12 +29,15 @@ from ...config import Scenario, apply_search_point
 from ...errors import UsageError
 from .evaluate import Evaluator
 
-__all__ = ["falsify", "scenario_toml", "write_worst"]
+__all__ = ["branch_spec", "falsify", "scenario_toml", "write_worst"]
 
 SIGMA0 = 0.2  # initial CMA-ES step size, in units of each range
 INIT = 8  # points of the initial Sobol design
 NEIGHBOURS = 8  # evaluations per generation around the incumbent, with its run seed
 NEIGHBOUR_STEP = 0.1  # their step, in units of each range
+BRANCHES = 4  # evaluations per generation that replay the incumbent and draw new noise before its closest approach
+BRANCH_LEADS = (5, 10, 20, 40)  # cycles before the incumbent's closest approach where they branch, in turn
+BRANCH_BASE = 10**9  # branch seeds of --seed S: S * BRANCH_BASE + evaluation (a stream apart from run seeds)
 
 
 SEED_STRIDE = 1_000_000
@@ -67,12 +70,13 @@ def scenario_toml(scn: Scenario, header: str = "") -> str:
     return header + tomli_w.dumps(data)
 
 
-def write_worst(scn: Scenario, point: dict, seed: int, path: Path, cmd: str) -> Scenario:
+def write_worst(scn: Scenario, point: dict, seed: int, path: Path, cmd: str, branches=()) -> Scenario:
     """Write the scenario at ``point`` as a plain scenario file; returns that scenario."""
     worst = apply_search_point(scn, point).model_copy(update={"name": f"{scn.name}-worst"})
     shown = ", ".join(f"{k} = {v:.6g}" for k, v in point.items())
+    extra = "".join(f" --branch {c}:{b}" for _, c, b in branches)
     header = (f"# The worst case found by: {cmd}\n# point: {shown}\n"
-              f"# replay: wingguard run {path.name} --seed {seed}\n")
+              f"# replay: wingguard run {path.name} --seed {seed}{extra}\n")
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(scenario_toml(worst, header))
     tmp.replace(path)
@@ -89,7 +93,8 @@ def _plot(rows: list[dict], r_safe_hit: int | None, path: Path, title: str) -> N
     src = np.array([r.get("source", "cma") for r in rows])
     for name, color, label in (("init", "tab:green", "Sobol design (fresh noise)"),
                                ("cma", "tab:blue", "CMA-ES (fresh noise)"),
-                               ("neighbour", "tab:orange", "neighbour of the closest miss (its run seed)")):
+                               ("neighbour", "tab:orange", "neighbour of the closest miss (its run seed)"),
+                               ("branch", "tab:purple", "closest miss replayed, new noise before its approach")):
         m = src == name
         if m.any():
             ax.scatter(n[m], rho[m], s=10, color=color, alpha=0.7, label=label)
@@ -106,6 +111,19 @@ def _plot(rows: list[dict], r_safe_hit: int | None, path: Path, title: str) -> N
     plt.close(fig)
 
 
+def branch_spec(branches) -> str:
+    """Branch points as ``wingguard run --branch`` takes them: 'CYCLE:SEED' joined by spaces."""
+    return " ".join(f"{int(c)}:{int(b)}" for _, c, b in branches)
+
+
+def _branch_of(inc: dict, lead: int, branch_seed: int) -> tuple:
+    """The incumbent's noise up to ``lead`` cycles before its closest approach, fresh noise from there."""
+    closest = int(inc["descent"][-1][1])
+    cycle = max(0, closest - lead)
+    kept = tuple(tuple(b) for b in inc.get("branches", ()) if b[1] <= cycle)
+    return kept + ((1, cycle, int(branch_seed)),)
+
+
 def _neighbours(inc: dict, k: int, step: float, rng: np.random.Generator) -> list[np.ndarray]:
     """``k`` points around the incumbent's: Gaussian steps of ``step`` (unit-cube units), clipped to the box."""
     u0 = np.asarray(inc["u"], float)
@@ -115,13 +133,18 @@ def _neighbours(inc: dict, k: int, step: float, rng: np.random.Generator) -> lis
 def falsify(scn: Scenario, budget: int, seed: int, out: Path, *, workers: int | None = None,
             scheduler: str | None = None, popsize: int | None = None, until_breach: bool = False,
             progress: bool = True, fixed_noise: bool = False, init: int = INIT, neighbours: int = NEIGHBOURS,
-            sigma0: float = SIGMA0, neighbour_step: float = NEIGHBOUR_STEP, cmd: str = "wingguard falsify") -> dict:
+            sigma0: float = SIGMA0, neighbour_step: float = NEIGHBOUR_STEP, branches: int = BRANCHES,
+            cmd: str = "wingguard falsify") -> dict:
     """Search for the minimum separation robustness; writes the outputs to ``out`` and returns the summary.
 
     ``init`` points of a scrambled Sobol design come first (fresh seeds); CMA-ES then starts at the
     best of them (the centre without a design) with step ``sigma0``. Each generation adds
     ``neighbours`` evaluations around the incumbent (the lowest robustness so far) that keep its run
-    seed: the noise realization that brought it close is kept while the point moves a little.
+    seed: the noise realization that brought it close is kept while the point moves a little. And
+    ``branches`` evaluations at the incumbent's point that replay its run to 5, 10, 20 or 40 cycles
+    before its closest approach and draw new noise from there (multilevel splitting's branch,
+    :meth:`wingguard.sim.world.World.reseed`): where a breach is a matter of a few unlucky echoes,
+    the search keeps the approach that brought the incumbent close and tries new echoes on it.
     """
     import cma
     from scipy.stats import qmc
@@ -129,8 +152,9 @@ def falsify(scn: Scenario, budget: int, seed: int, out: Path, *, workers: int | 
 
     if budget < 1:
         raise UsageError(f"--budget must be at least 1, got {budget}")
-    if init < 0 or neighbours < 0:
-        raise UsageError(f"--init and --neighbours must be at least 0, got {init} and {neighbours}")
+    if init < 0 or neighbours < 0 or branches < 0:
+        raise UsageError(f"--init, --neighbours and --branches must be at least 0, got {init}, {neighbours} "
+                         f"and {branches}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -141,11 +165,13 @@ def falsify(scn: Scenario, budget: int, seed: int, out: Path, *, workers: int | 
     def breached() -> bool:
         return any(r["ok"] and r["rho"] < 0 for r in rows)
 
-    def run(points: list, sources: list[str], seeds: list[int | None], ev: Evaluator) -> list[dict]:
+    def run(points: list, sources: list[str], seeds: list[int | None], ev: Evaluator,
+            brs: list[tuple] | None = None) -> list[dict]:
         room = budget - len(rows)
-        points, sources, seeds = points[:room], sources[:room], seeds[:room]
-        jobs = [(len(rows) + i, ev.space.point(u), run_seed(seed, len(rows) + i, fixed_noise) if sd is None else sd)
-                for i, (u, sd) in enumerate(zip(points, seeds))]
+        brs = brs or [()] * len(points)
+        points, sources, seeds, brs = points[:room], sources[:room], seeds[:room], brs[:room]
+        jobs = [(len(rows) + i, ev.space.point(u), run_seed(seed, len(rows) + i, fixed_noise) if sd is None else sd,
+                 br) for i, (u, sd, br) in enumerate(zip(points, seeds, brs))]
         got = ev.evaluate(jobs)
         for u, src, r in zip(points, sources, got):
             r["u"] = [float(x) for x in u]
@@ -170,13 +196,23 @@ def falsify(scn: Scenario, budget: int, seed: int, out: Path, *, workers: int | 
         while len(rows) < budget and not (until_breach and breached()):
             U = es.ask()
             pts, src, sds = list(U), ["cma"] * len(U), [None] * len(U)
+            brs = [()] * len(U)
             ok = [r for r in rows if r["ok"]]
-            if neighbours and ok:
+            if ok:
                 inc = min(ok, key=lambda r: r["rho"])
-                pts += _neighbours(inc, neighbours, neighbour_step, rng)
-                src += ["neighbour"] * neighbours
-                sds += [inc["seed"]] * neighbours
-            got = run(pts, src, sds, ev)
+                inc_br = tuple(tuple(b) for b in inc.get("branches", ()))
+                if neighbours:
+                    pts += _neighbours(inc, neighbours, neighbour_step, rng)
+                    src += ["neighbour"] * neighbours
+                    sds += [inc["seed"]] * neighbours
+                    brs += [inc_br] * neighbours
+                for j in range(branches):
+                    e = len(rows) + len(pts)  # the evaluation number this one gets
+                    pts.append(np.asarray(inc["u"], float))
+                    src.append("branch")
+                    sds.append(inc["seed"])
+                    brs.append(_branch_of(inc, BRANCH_LEADS[j % len(BRANCH_LEADS)], seed * BRANCH_BASE + e))
+            got = run(pts, src, sds, ev, brs)
             if len(got) >= len(U):
                 es.tell(U, [_fitness(r) for r in got[: len(U)]])
     bar.close()
@@ -185,7 +221,7 @@ def falsify(scn: Scenario, budget: int, seed: int, out: Path, *, workers: int | 
         raise UsageError(f"{scn.name}: every evaluation failed (first: {rows[0]['error']})")
     worst = min(ok, key=lambda r: r["rho"])
     first = next((i + 1 for i, r in enumerate(rows) if r["ok"] and r["rho"] < 0), None)
-    worst_scn = write_worst(scn, worst["point"], worst["seed"], out / "worst.toml", cmd)
+    worst_scn = write_worst(scn, worst["point"], worst["seed"], out / "worst.toml", cmd, worst.get("branches", ()))
     summary = {
         "scenario": scn.name, "filter": scn.filter.name, "trigger": scn.guard.trigger, "seed": seed,
         "noise": "fixed: run seed S" if fixed_noise else
@@ -193,8 +229,12 @@ def falsify(scn: Scenario, budget: int, seed: int, out: Path, *, workers: int | 
         "worst_seed": worst["seed"], "worst_evaluation": worst["index"] + 1, "budget": budget, "evaluations": len(rows), "failed_evaluations": len(rows) - len(ok),
         "optimizer": (f"Sobol design of {init}, then CMA-ES (cma {cma.__version__}), popsize {popsize or 'default'}, "
                       f"sigma0 {sigma0} of each range, from the design's best; {neighbours} neighbours per "
-                      f"generation (step {neighbour_step}, the incumbent's run seed)"),
-        "evaluations_by_source": {k: sum(r["source"] == k for r in rows) for k in ("init", "cma", "neighbour")},
+                      f"generation (step {neighbour_step}, the incumbent's run seed); {branches} branches of the "
+                      f"incumbent's run per generation ({', '.join(map(str, BRANCH_LEADS))} cycles before its "
+                      "closest approach, new noise from there)"),
+        "evaluations_by_source": {k: sum(r["source"] == k for r in rows)
+                                  for k in ("init", "cma", "neighbour", "branch")},
+        "worst_branches": [list(b) for b in worst.get("branches", [])],
         "space": {k: list(v) for k, v in scn.search.ranges.items()},
         "specification": f"always (r >= {scn.guard.r_safe:g}); always (evade_age <= {space.evasion_limit:g})",
         "best_robustness": worst["rho"], "breach_found": worst["rho"] < 0, "first_breach_evaluation": first,
@@ -202,16 +242,18 @@ def falsify(scn: Scenario, budget: int, seed: int, out: Path, *, workers: int | 
         "worst_rho_evasion": worst["rho_evasion"], "worst_longest_evasion": worst["longest_evasion"],
         "min_rho_evasion": min(r["rho_evasion"] for r in ok),
         "evasion_spec_violated": any(r["rho_evasion"] < 0 for r in ok),
-        "worst_scenario": "worst.toml", "replay": f"wingguard run {out / 'worst.toml'} --seed {worst['seed']}",
+        "worst_scenario": "worst.toml", "replay": f"wingguard run {out / 'worst.toml'} --seed {worst['seed']}"
+        + "".join(f" --branch {c}:{b}" for _, c, b in worst.get("branches", [])),
         "elapsed_s": round(time.perf_counter() - t0, 1),
     }
     keys = list(scn.search.ranges)
     with open(out / "evaluations.csv.tmp", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["evaluation", "source", "seed", *keys, "rho", "rho_evasion", "min_separation", "breached",
-                    "n_evasions", "longest_evasion", "error"])
+        w.writerow(["evaluation", "source", "seed", "branches", *keys, "rho", "rho_evasion", "min_separation",
+                    "breached", "n_evasions", "longest_evasion", "error"])
         for i, r in enumerate(rows):
-            w.writerow([i + 1, r["source"], r["seed"], *[repr(r["point"][k]) for k in keys], r["rho"], r["rho_evasion"],
+            w.writerow([i + 1, r["source"], r["seed"], branch_spec(r.get("branches", [])),
+                        *[repr(r["point"][k]) for k in keys], r["rho"], r["rho_evasion"],
                         r["min_separation"], r["breached"], r["n_evasions"], r["longest_evasion"], r["error"] or ""])
     (out / "evaluations.csv.tmp").replace(out / "evaluations.csv")
     title = (f"{scn.name} ({scn.filter.name}, {scn.guard.trigger}), seed {seed}: best robustness "
