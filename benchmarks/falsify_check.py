@@ -9,10 +9,10 @@ variant (``--variants``, default both):
 * ``cma``: the first falsifier, CMA-ES from the centre, step 0.3, no initial design, no neighbours
   (``wingguard falsify --init 0 --neighbours 0 --sigma0 0.3``);
 * ``default``: what ``wingguard falsify`` does now: a Sobol design of 8, CMA-ES from its best with step
-  0.2, 8 neighbours of the incumbent per generation that keep its run seed (step 0.1), and 4 branches
-  of the incumbent's run (its noise up to 5, 10, 20 or 40 cycles before its closest approach, new
-  noise from there);
-* ``nobranch``: the same without the branches (``--branches 0``, the default before them);
+  0.2, and 8 neighbours of the incumbent per generation that keep its run seed (step 0.1);
+* ``branch``: the same with 4 branches of the incumbent's run per generation (``--branches 4``: its
+  noise up to 5, 10, 20 or 40 cycles before its closest approach, new noise from there; measured, not
+  kept);
 * ``n4s05``, ``i16``: the same with 4 neighbours at step 0.05, or a design of 16 (measured, not kept).
 
 It prints the evaluations each needed, their median per variant, next to 1/p, the mean number of plain
@@ -40,7 +40,7 @@ from wingguard.config import load_scenario
 VARIANTS = {
     "cma": {"init": 0, "neighbours": 0, "sigma0": 0.3},
     "default": {},
-    "nobranch": {"branches": 0},  # the default before the noise branches (docs/campaign.md)
+    "branch": {"branches": 4},  # measured, not kept (docs/campaign.md)
     # measured and not kept (docs/campaign.md): fewer neighbours, a shorter step, a longer design
     "n4s05": {"neighbours": 4, "neighbour_step": 0.05},
     "i16": {"init": 16},

@@ -154,7 +154,7 @@ def short_search(tmp_path_factory):
     outs = []
     for name in ("a", "b"):
         assert main(["falsify", str(path), "--budget", "14", "--seed", "3", "--popsize", "4", "--workers", "2",
-                     "--init", "4", "--neighbours", "2", "--out", str(d / name)]) == 0
+                     "--init", "4", "--neighbours", "2", "--branches", "4", "--out", str(d / name)]) == 0
         outs.append(d / name)
     return path, outs
 

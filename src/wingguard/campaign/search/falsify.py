@@ -35,7 +35,8 @@ SIGMA0 = 0.2  # initial CMA-ES step size, in units of each range
 INIT = 8  # points of the initial Sobol design
 NEIGHBOURS = 8  # evaluations per generation around the incumbent, with its run seed
 NEIGHBOUR_STEP = 0.1  # their step, in units of each range
-BRANCHES = 4  # evaluations per generation that replay the incumbent and draw new noise before its closest approach
+BRANCHES = 0  # evaluations per generation that replay the incumbent and draw new noise before its closest approach
+# (4 measured no better than none on search_akf: median 31.5 against 27 evaluations to a breach, docs/campaign.md)
 BRANCH_LEADS = (5, 10, 20, 40)  # cycles before the incumbent's closest approach where they branch, in turn
 BRANCH_BASE = 10**9  # branch seeds of --seed S: S * BRANCH_BASE + evaluation (a stream apart from run seeds)
 

@@ -253,19 +253,21 @@ def splitting_campaign(scn: Scenario, runs: int, out: Path, *, replicates: int =
             wr.writerow([r["replicate"], i, r["seed"], br, *[repr(r["point"][kk]) for kk in keys], r["rho"],
                          r["min_separation"], r["breached"]])
     (out / "samples.csv.tmp").replace(out / "samples.csv")
-    _plot(reps, out / "splitting.png", scn, quantity)
+    lo, hi = comb["ci95"]
+    _plot(reps, out / "splitting.png", scn, f"{quantity} = {comb['mean']:.2e} (95% CI {lo:.1e} to {hi:.1e}, "
+          f"{len(reps)} replicates, {len(rows)} runs)")
     (out / "splitting.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 
-def _plot(reps: list[dict], path: Path, scn: Scenario, quantity: str) -> None:
+def _plot(reps: list[dict], path: Path, scn: Scenario, result: str) -> None:
     """P(margin < L) against L for each replicate: the tail of the safety margin the splitting walked down."""
     from ...report.plots import plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2), constrained_layout=True)
     for rep in reps:
         lo = max(rep["level"] if rep["status"] == "budget" else 0.0, float(np.min(rep["snapshots"][-1][2])))
-        hi = float(np.max(rep["snapshots"][0][2]))
+        hi = float(np.quantile(rep["snapshots"][0][2], 0.99))  # the first runs' spread, without the far tail
         ys = np.linspace(lo, hi, 400)
         ps = np.array([p_below(rep, y) for y in ys])
         line, = ax.plot(ys, np.where(ps > 0, ps, np.nan), lw=1.2,
@@ -277,7 +279,7 @@ def _plot(reps: list[dict], path: Path, scn: Scenario, quantity: str) -> None:
     ax.set_xlabel("separation margin L (m): a run's min r - r_safe below L")
     ax.set_ylabel("P(margin < L)")
     ax.set_title(f"{scn.name} ({scn.filter.name}, {scn.guard.trigger} trigger): multilevel splitting; "
-                 f"dot: P(breach)\n{quantity}", fontsize=9)
+                 f"dot: P(breach)\n{result}", fontsize=9)
     ax.legend(fontsize=7)
     ax.grid(True, which="both", alpha=0.3)
     fig.savefig(path, dpi=110)
