@@ -226,3 +226,24 @@ def test_run_branch_replays_and_is_recorded_and_bad_values_are_refused(tmp_path,
         err = capsys.readouterr().err.strip()
         assert expect in err and "\n" not in err, err
         assert not (tmp_path / "x").exists()
+
+
+def test_search_commands_never_write_into_a_directory_of_other_files(tmp_path, capsys):
+    d = tmp_path / "mine"
+    d.mkdir()
+    (d / "notes.txt").write_text("keep")
+    (d / "samples.csv").write_text("a user's own table")
+    for cmd in (["falsify", "paper", "--budget", "3"], ["campaign", "paper", "--importance", "--runs", "10"],
+                ["campaign", "paper", "--splitting", "--runs", "10"]):
+        assert main(cmd + ["--out", str(d)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "holds files this command did not write (notes.txt" in err and "\n" not in err, err
+    assert (d / "notes.txt").read_text() == "keep" and (d / "samples.csv").read_text() == "a user's own table"
+    assert sorted(p.name for p in d.iterdir()) == ["notes.txt", "samples.csv"]
+    (d / "notes.txt").unlink()  # only a file of the command's names, but not its output: still refused
+    assert main(["campaign", "paper", "--splitting", "--runs", "10", "--out", str(d)]) == 2
+    assert "no splitting.json, so not an earlier output" in capsys.readouterr().err
+    assert (d / "samples.csv").read_text() == "a user's own table"
+    gone = tmp_path / "no" / "such"
+    assert main(["campaign", "paper", "--splitting", "--runs", "10", "--out", str(gone)]) == 2
+    assert "parent directory" in capsys.readouterr().err and not gone.parent.exists()

@@ -68,6 +68,16 @@ def _command_line(default: str) -> str:
     return "wingguard " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else default
 
 
+def _search_out(out: str | None, stem: str) -> Path:
+    """``--out`` as given, or ``campaigns/<stem>`` (``campaigns/`` made if missing)."""
+    if out:
+        return Path(out)
+    path = Path("campaigns") / stem
+    if not path.parent.exists():
+        path.parent.mkdir()
+    return path
+
+
 def _with_filter(scn, name: str | None):
     from ..estimation.registry import estimator_names
 
@@ -95,7 +105,7 @@ def _cmd_importance(args, scn) -> int:
     if scn.search is None:
         raise UsageError(f"{args.scenario}: no [search] table, nothing to sample (see docs/campaign.md)")
     scn = _with_filter(scn, args.filters)
-    out = Path(args.out) if args.out else Path("campaigns") / f"{scn.name}-importance-{args.runs}-s{args.seed}"
+    out = _search_out(args.out, f"{scn.name}-importance-{args.runs}-s{args.seed}")
     s = importance_campaign(scn, args.runs, out, seed=args.seed, ce_runs=args.ce_runs, ce_levels=args.ce_levels,
                             workers=args.workers, scheduler=args.scheduler,
                             cmd=_command_line("wingguard campaign --importance"))
@@ -124,7 +134,7 @@ def _cmd_splitting(args, scn) -> int:
         raise UsageError(f"--replicates must be at least 2 (the interval is over replicates), got {args.replicates}")
     budget = args.budget if args.budget is not None else 20 * args.runs
     scn = _with_filter(scn, args.filters)
-    out = Path(args.out) if args.out else Path("campaigns") / f"{scn.name}-splitting-{args.runs}-s{args.seed}"
+    out = _search_out(args.out, f"{scn.name}-splitting-{args.runs}-s{args.seed}")
     s = splitting_campaign(scn, args.runs, out, replicates=args.replicates, k=args.split_k, budget=budget,
                            seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                            cmd=_command_line("wingguard campaign --splitting"))
@@ -164,7 +174,7 @@ def _cmd_falsify(args) -> int:
     if scn.search is None:
         raise UsageError(f"{args.scenario}: no [search] table, nothing to search (see docs/campaign.md)")
     scn = _with_filter(scn, args.filter)
-    out = Path(args.out) if args.out else Path("campaigns") / f"{scn.name}-falsify-s{args.seed}"
+    out = _search_out(args.out, f"{scn.name}-falsify-s{args.seed}")
     s = falsify(scn, args.budget, args.seed, out, workers=args.workers, scheduler=args.scheduler,
                 popsize=args.popsize, until_breach=args.until_breach, fixed_noise=args.fixed_noise,
                 init=args.init, neighbours=args.neighbours, sigma0=args.sigma0, branches=args.branches,

@@ -19,7 +19,7 @@ from .stats import chain_stats, point_stats
 from .store import ResultStore
 from .worker import run_batch
 
-__all__ = ["plan", "run_campaign", "campaign_summary", "check_campaign_out"]
+__all__ = ["plan", "run_campaign", "campaign_summary", "check_campaign_out", "check_search_out"]
 
 
 def plan(points: list[tuple[Point, Scenario]], filters: list[str], runs: int, done: set,
@@ -78,6 +78,29 @@ def check_campaign_out(out: Path) -> Path:
         if any(out.iterdir()) and not (out / "campaign.json").is_file():
             raise UsageError(f"--out {out}: directory is not empty and holds no campaign (no campaign.json); "
                              "refusing to write into it")
+    else:
+        probe_writable(out.resolve().parent, f"--out {out}")
+    return out
+
+
+def check_search_out(out: Path, owned: tuple[str, ...]) -> Path:
+    """``--out`` of falsify / importance / splitting: new (its parent exists), empty, or an earlier output of
+    the same command (``owned[0]``, its JSON, there and nothing but ``owned``), which is replaced."""
+    out = Path(out)
+    if not out.resolve().parent.is_dir():
+        raise UsageError(f"--out {out}: parent directory {out.resolve().parent} does not exist")
+    if os.path.lexists(out):
+        if not out.is_dir() or out.is_symlink():
+            raise UsageError(f"--out {out}: exists and is not a directory; expected a new or empty directory")
+        names = [p.name for p in out.iterdir()]
+        foreign = sorted(n for n in names if n not in owned and not n.endswith(".tmp"))
+        if names and not foreign and owned[0] not in names:  # our file names, but not our output: a user's
+            raise UsageError(f"--out {out}: holds {', '.join(sorted(names)[:5])} but no {owned[0]}, so not an "
+                             "earlier output of this command; refusing to overwrite it")
+        if foreign:
+            raise UsageError(f"--out {out}: holds files this command did not write ({', '.join(foreign[:5])}); "
+                             f"refusing to write into it (expected a new or empty directory, or one with only "
+                             f"{', '.join(owned)})")
     else:
         probe_writable(out.resolve().parent, f"--out {out}")
     return out

@@ -31,6 +31,8 @@ from .evaluate import Evaluator
 
 __all__ = ["branch_spec", "falsify", "scenario_toml", "write_worst"]
 
+OUTPUTS = ("falsify.json", "evaluations.csv", "worst.toml", "robustness.png")  # written into --out: all it accepts there
+
 SIGMA0 = 0.2  # initial CMA-ES step size, in units of each range
 INIT = 8  # points of the initial Sobol design
 NEIGHBOURS = 8  # evaluations per generation around the incumbent, with its run seed
@@ -157,7 +159,10 @@ def falsify(scn: Scenario, budget: int, seed: int, out: Path, *, workers: int | 
         raise UsageError(f"--init, --neighbours and --branches must be at least 0, got {init}, {neighbours} "
                          f"and {branches}")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    from ..runner import check_search_out
+
+    check_search_out(out, OUTPUTS)
+    out.mkdir(exist_ok=True)
     t0 = time.perf_counter()
     bar = tqdm(total=budget, unit="run", desc=f"falsify {scn.name}", disable=not progress, dynamic_ncols=True)
     rows: list[dict] = []

@@ -41,6 +41,8 @@ from .evaluate import Evaluator
 
 __all__ = ["Proposal", "fit_beta", "weighted_estimate", "importance_campaign"]
 
+OUTPUTS = ("importance.json", "samples.csv", "importance.png")  # written into --out: all it accepts there
+
 SEED_STRIDE = 1_000_000  # run seeds of campaign --seed S: S * SEED_STRIDE + sample number
 
 
@@ -130,7 +132,10 @@ def importance_campaign(scn: Scenario, runs: int, out: Path, *, seed: int = 0, c
     if runs < 2:
         raise UsageError(f"--runs must be at least 2 for --importance, got {runs}")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    from ..runner import check_search_out
+
+    check_search_out(out, OUTPUTS)
+    out.mkdir(exist_ok=True)
     t0 = time.perf_counter()
     rng = np.random.default_rng([seed, 11])
     total = ce_runs * ce_levels + runs

@@ -54,6 +54,8 @@ from .evaluate import Evaluator
 
 __all__ = ["ams", "clone_job", "combine_replicates", "p_below", "splitting_campaign"]
 
+OUTPUTS = ("splitting.json", "samples.csv", "splitting.png")  # written into --out: all it accepts there
+
 SEED_STRIDE = 1_000_000  # run seeds of --seed S: S * SEED_STRIDE + replicate * n + i, as --importance's
 BRANCH_BASE = 10**9  # branch seeds: a separate range, S * BRANCH_BASE + replicate * 10**7 + clone number
 
@@ -194,7 +196,10 @@ def splitting_campaign(scn: Scenario, runs: int, out: Path, *, replicates: int =
     if budget < runs:
         raise UsageError(f"--budget ({budget}) must be at least --runs ({runs}): the first runs are part of it")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    from ..runner import check_search_out
+
+    check_search_out(out, OUTPUTS)
+    out.mkdir(exist_ok=True)
     t0 = time.perf_counter()
     bar = tqdm(total=budget * replicates, unit="run", desc=f"splitting {scn.name}", disable=not progress,
                dynamic_ncols=True)
