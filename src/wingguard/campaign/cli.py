@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import shlex
 import sys
 from pathlib import Path
@@ -26,8 +27,12 @@ def _cmd_campaign(args) -> int:
     from .spec import build_points
 
     scn = load_scenario(args.scenario)
+    if args.importance and args.splitting:
+        raise UsageError("--importance and --splitting are two estimators; choose one")
     if args.importance:
         return _cmd_importance(args, scn)
+    if args.splitting:
+        return _cmd_splitting(args, scn)
     filters = args.filters.split(",") if args.filters else [scn.filter.name]
     known = set(estimator_names())
     bad = [f for f in filters if f not in known]
@@ -63,6 +68,16 @@ def _command_line(default: str) -> str:
     return "wingguard " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else default
 
 
+def _search_out(out: str | None, stem: str) -> Path:
+    """``--out`` as given, or ``campaigns/<stem>`` (``campaigns/`` made if missing)."""
+    if out:
+        return Path(out)
+    path = Path("campaigns") / stem
+    if not path.parent.exists():
+        path.parent.mkdir()
+    return path
+
+
 def _with_filter(scn, name: str | None):
     from ..estimation.registry import estimator_names
 
@@ -90,7 +105,7 @@ def _cmd_importance(args, scn) -> int:
     if scn.search is None:
         raise UsageError(f"{args.scenario}: no [search] table, nothing to sample (see docs/campaign.md)")
     scn = _with_filter(scn, args.filters)
-    out = Path(args.out) if args.out else Path("campaigns") / f"{scn.name}-importance-{args.runs}-s{args.seed}"
+    out = _search_out(args.out, f"{scn.name}-importance-{args.runs}-s{args.seed}")
     s = importance_campaign(scn, args.runs, out, seed=args.seed, ce_runs=args.ce_runs, ce_levels=args.ce_levels,
                             workers=args.workers, scheduler=args.scheduler,
                             cmd=_command_line("wingguard campaign --importance"))
@@ -103,6 +118,37 @@ def _cmd_importance(args, scn) -> int:
           f"{s['breaches']} breaches in {s['n']} final runs, ESS {s['ess']:.0f} (breaches: {s['ess_breaches']:.1f}), "
           f"max weight {s['max_weight']:.2f}")
     print(f"{s['runs_total']} runs; {s['elapsed_s']:.1f} s; wrote {out}/ (importance.json, samples.csv, importance.png)")
+    return 0
+
+
+def _cmd_splitting(args, scn) -> int:
+    from .search.splitting import splitting_campaign
+
+    if args.sweep:
+        raise UsageError("--sweep cannot be combined with --splitting (the space is the scenario's [search])")
+    if args.filters and "," in args.filters:
+        raise UsageError(f"--filters {args.filters}: --splitting takes one filter")
+    if args.runs < 10:
+        raise UsageError(f"--runs must be at least 10 with --splitting (runs kept per replicate), got {args.runs}")
+    if args.replicates < 2:
+        raise UsageError(f"--replicates must be at least 2 (the interval is over replicates), got {args.replicates}")
+    budget = args.budget if args.budget is not None else 20 * args.runs
+    scn = _with_filter(scn, args.filters)
+    out = _search_out(args.out, f"{scn.name}-splitting-{args.runs}-s{args.seed}")
+    s = splitting_campaign(scn, args.runs, out, replicates=args.replicates, k=args.split_k, budget=budget,
+                           seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+                           cmd=_command_line("wingguard campaign --splitting"))
+    lo, hi = s["ci95"]
+    print(f"{scn.name} | {scn.filter.name}, {s['trigger']} trigger: {s['method']}, "
+          f"{s['runs_kept']} runs kept, k = {s['k']}")
+    for r in s["replicates"]:
+        est = f"P(breach) = {r['estimate']:.3e}" if r["estimate"] is not None else \
+            f"stopped at level {r['level']:.3f} m, P(margin < level) = {math.exp(r['log_p_level']):.3e}"
+        print(f"  replicate {r['replicate'] + 1}: {r['status']}, {r['runs']} runs, {len(r['levels'])} levels; {est}")
+    value = s.get("p_breach", s.get("p_bound"))
+    print(f"{s['quantity']} = {value:.3e} (95% CI {lo:.3e}..{hi:.3e}, {s['interval']}); "
+          f"{s['breaching_runs']} breaching runs of {s['runs_total']}; min separation {s['min_separation']:.3f} m")
+    print(f"{s['runs_total']} runs; {s['elapsed_s']:.1f} s; wrote {out}/ (splitting.json, samples.csv, splitting.png)")
     return 0
 
 
@@ -121,16 +167,19 @@ def _cmd_falsify(args) -> int:
         raise UsageError(f"--init must be at least 0, got {args.init}")
     if args.neighbours < 0:
         raise UsageError(f"--neighbours must be at least 0, got {args.neighbours}")
+    if args.branches < 0:
+        raise UsageError(f"--branches must be at least 0, got {args.branches}")
     if not 0.0 < args.sigma0 <= 1.0:
         raise UsageError(f"--sigma0 must be in (0, 1] (units of each range), got {args.sigma0}")
     if scn.search is None:
         raise UsageError(f"{args.scenario}: no [search] table, nothing to search (see docs/campaign.md)")
     scn = _with_filter(scn, args.filter)
-    out = Path(args.out) if args.out else Path("campaigns") / f"{scn.name}-falsify-s{args.seed}"
+    out = _search_out(args.out, f"{scn.name}-falsify-s{args.seed}")
     s = falsify(scn, args.budget, args.seed, out, workers=args.workers, scheduler=args.scheduler,
                 popsize=args.popsize, until_breach=args.until_breach, fixed_noise=args.fixed_noise,
-                init=args.init, neighbours=args.neighbours, sigma0=args.sigma0, cmd=_command_line("wingguard falsify"))
-    rec = run_closed_loop(s["_worst_scenario"], s["worst_seed"])
+                init=args.init, neighbours=args.neighbours, sigma0=args.sigma0, branches=args.branches,
+                cmd=_command_line("wingguard falsify"))
+    rec = run_closed_loop(s["_worst_scenario"], s["worst_seed"], branches=[tuple(b) for b in s["worst_branches"]])
     replayed = float(rec.data["r_true"].min())
     point = ", ".join(f"{k} = {v:.4g}" for k, v in s["worst_point"].items())
     verdict = (f"BREACH found at evaluation {s['first_breach_evaluation']}" if s["breach_found"]
@@ -141,7 +190,7 @@ def _cmd_falsify(args) -> int:
           f"(min separation {s['worst_min_separation']:.3f} m, r_safe {scn.guard.r_safe:g} m)")
     print(f"worst point: {point}; longest evasion there {s['worst_longest_evasion']:.1f} s "
           f"(evasion spec robustness {s['worst_rho_evasion']:+.1f} s; min over the search {s['min_rho_evasion']:+.1f} s)")
-    print(f"replayed {out / 'worst.toml'} --seed {s['worst_seed']}: min separation {replayed:.3f} m "
+    print(f"replayed: {s['replay']}: min separation {replayed:.3f} m "
           f"({'identical' if replayed == s['worst_min_separation'] else 'DIFFERENT'})")
     print(f"{s['failed_evaluations']} failed evaluations; {s['elapsed_s']:.1f} s; wrote {out}/ "
           "(falsify.json, evaluations.csv, worst.toml, robustness.png)")
@@ -150,7 +199,7 @@ def _cmd_falsify(args) -> int:
 
 def add_commands(sub) -> None:
     """Register ``campaign`` on the CLI's subparsers."""
-    from .search.falsify import INIT, NEIGHBOURS, SIGMA0
+    from .search.falsify import BRANCHES, INIT, NEIGHBOURS, SIGMA0
 
     c = sub.add_parser("campaign", help="Monte Carlo safety campaign on Dask (guarded vs unguarded twins)",
                        description="Run every seed twice, with the guard and without, for each sweep point and "
@@ -175,7 +224,17 @@ def add_commands(sub) -> None:
     c.add_argument("--ce-runs", type=int, default=200, help="--importance: runs per cross-entropy level (default 200)")
     c.add_argument("--ce-levels", type=int, default=5,
                    help="--importance: at most this many cross-entropy levels; 0 = plain Monte Carlo over the space")
-    c.add_argument("--seed", type=int, default=0, help="--importance: sampling and run seed (default 0)")
+    c.add_argument("--seed", type=int, default=0,
+                   help="--importance/--splitting: sampling and run seed (default 0)")
+    c.add_argument("--splitting", action="store_true",
+                   help="estimate P(breach) over the scenario's [search] space by adaptive multilevel splitting "
+                   "over the runs' noise (--runs runs kept per replicate)")
+    c.add_argument("--replicates", type=int, default=4,
+                   help="--splitting: independent replicates; the interval is over them (default 4)")
+    c.add_argument("--split-k", type=int, default=None,
+                   help="--splitting: runs killed per level at least (default --runs / 10)")
+    c.add_argument("--budget", type=int, default=None,
+                   help="--splitting: runs per replicate at most, the first --runs included (default 20 x --runs)")
     c.set_defaults(func=_cmd_campaign)
 
     f = sub.add_parser("falsify", help="search the scenario's [search] space for the worst case (CMA-ES, STL robustness)")
@@ -196,6 +255,9 @@ def add_commands(sub) -> None:
                    help=f"CMA-ES initial step, in units of each range (default {SIGMA0})")
     f.add_argument("--neighbours", type=int, default=NEIGHBOURS,
                    help=f"evaluations per generation near the incumbent, with its run seed (default {NEIGHBOURS})")
+    f.add_argument("--branches", type=int, default=BRANCHES,
+                   help=f"evaluations per generation that replay the closest miss and draw new noise shortly "
+                   f"before its closest approach (default {BRANCHES}; 0 = none)")
     f.add_argument("--until-breach", action="store_true", help="stop after the generation with the first breach")
     f.set_defaults(func=_cmd_falsify)
 
