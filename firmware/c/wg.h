@@ -65,6 +65,7 @@
 #define WG_IN_Z 0x01       /* a range measurement arrived this cycle */
 #define WG_IN_ZU 0x02      /* a radio-aided relative speed is available */
 #define WG_IN_LEADER 0x04  /* at least one leader frame was ever received */
+#define WG_IN_TIMEOUT 0x08 /* the echo wait ran to its timeout (no echo at all): the Tobit update's cue */
 
 /* What one cycle's drivers hand the compute (the ports of
  * wingguard.firmware.ports, after the echo timer and the XBee frame parser). */
@@ -172,6 +173,8 @@ float wg_duty_for_speed(float v);
 void wg_mix(float v, float w);
 
 float wg_wrap(float angle);
+float wg_root(float x);  /* square root, float32-exact enough (wg_control.c) */
+float wg_pade(float x);  /* e^x for |x| <~ 1: the (2,2) Pade approximant (wg_akf.c; firmware.aids.exp_lag) */
 
 /* state copies for the compute-ahead of the no-echo branch: 0 saves, 1 restores */
 void wg_xfer(WG_XDATA void *live, WG_XDATA void *saved, uint8_t n, uint8_t restore);

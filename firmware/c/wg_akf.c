@@ -24,6 +24,8 @@
  *
  * The covariance is kept as its six unique entries, like the Python.
  */
+#include <math.h>
+#include <string.h>
 #include "wg.h"
 
 /* Symmetric 3x3 matrices are kept as their six unique entries 00 01 02 11 12 22;
@@ -56,7 +58,66 @@ typedef struct {
     uint8_t consecutive_u;
 } wg_akf_t;
 
-static WG_XDATA wg_akf_t F;
+/* ---- a float machine for the straight-line arithmetic (flash is the scarce resource) ----
+ * SDCC spends 40-70 B of flash on each float operation written in C (operand loads from XRAM, pushes
+ * for the reentrant call, the result's store); a program for this machine spends 3: one byte for the
+ * operation and the destination, one for each operand. Its registers are one XRAM block: temporaries,
+ * the constants (copied from flash at init) and the filter state F, all float32; each instruction
+ * calls the same SDCC routine the C expression would (__fsadd, __fssub, __fsmul, __fsdiv) on the same
+ * operands in the same order, so the results are the C's bit for bit (mcu.ref32 re-runs them). */
+enum {
+    /* temporaries */
+    RT0, RT1, RT2, RT3, RT4, RT5, RT6, RT7,
+    /* constants (VK below, in this order) */
+    KT, KH, KQ00, KQ01, KQ02, KQ11, KQ12, KQ22,
+#if WG_CENSOR
+    KR, KREACH, KHALF, KM128, KONE, KP, KB1, KB2, KB3, KB4, KB5, KK, KK2,
+#endif
+    /* the filter state: wg_akf_t's floats */
+    FX0, FX1, FX2, FP0, FP1, FP2, FP3, FP4, FP5, FC, FQS
+};
+#define NK (FX0 - KT)
+static __code const float VK[NK] = {
+    WG_T, WG_H, WG_Q00, WG_Q01, WG_Q02, WG_Q11, WG_Q12, WG_Q22,
+#if WG_CENSOR
+    WG_R, WG_CENSOR_REACH, WG_CENSOR_HALF_TOF, -0.0078125f, 1.0f, WG_TOBIT_P,
+    WG_TOBIT_B1, WG_TOBIT_B2, WG_TOBIT_B3, WG_TOBIT_B4, WG_TOBIT_B5, WG_TOBIT_K, WG_TOBIT_K2,
+#endif
+};
+static WG_XDATA struct {
+    float t[KT];                        /* temporaries */
+    float k[NK];                        /* constants */
+    wg_akf_t f;                         /* the filter (its floats from register FX0 on) */
+} V;
+#define F V.f
+#define VR ((WG_XDATA float *)&V)
+/* one instruction: d = a OP b */
+#define ADD(d, a, b) (d), (a), (b)
+#define SUB(d, a, b) 0x40 | (d), (a), (b)
+#define MUL(d, a, b) 0x80 | (d), (a), (b)
+#define DIV(d, a, b) 0xC0 | (d), (a), (b)
+
+static void vm(const __code uint8_t *pc, uint8_t n)
+{
+    float a, b;
+    uint8_t op;
+    do {
+        op = pc[0];
+        a = VR[pc[1]];
+        b = VR[pc[2]];
+        pc += 3;
+        if (op < 0x40)
+            a = a + b;
+        else if (op < 0x80)
+            a = a - b;
+        else if (op < 0xC0)
+            a = a * b;
+        else
+            a = a / b;
+        VR[op & 0x3F] = a;
+    } while (--n);
+}
+#define VM(prog) vm(prog, sizeof(prog) / 3)
 
 /* a0 b0 + a1 b1 + a2 b2, left to right */
 static float dot3(const WG_XDATA float *a, const WG_XDATA float *b)
@@ -71,6 +132,7 @@ void wg_akf_init(void)
     uint8_t i;
     for (i = 0; i < sizeof(wg_akf_t); i++)
         ((WG_XDATA uint8_t *)&F)[i] = 0;  /* x, P, B, the counters and flags; 0.0f is all zero bits */
+    memcpy((void *)V.k, (void *)VK, sizeof VK);  /* the machine's constants */
     F.q_scale = WG_S_MIN;  /* both couplings start from the quiet-flight Q */
     F.ratio = 1.0f;
     F.w[0] = 1.0f;  /* persistence: W = V = e_0 */
@@ -79,42 +141,26 @@ void wg_akf_init(void)
         F.q[i] = WG_LAYER_P0 * (float)Q0[i];
 }
 
-/* a + T b + H c and a + T b, left to right (the rows of Phi; one copy of each in flash) */
-static float tph(float a, float b, float c)
-{
-    return a + WG_T * b + WG_H * c;
-}
+/* Time update with the previous step's known acceleration held over T: the C it replaces, operation
+ * for operation (tph(a, b, c) = a + T b + H c, tp(a, b) = a + T b, left to right):
+ *   ca = x2 + c;  x0 = tph(x0, x1, ca);  x1 = tp(x1, ca)                           (x = Phi x + G c)
+ *   a00 = tph(p0, p1, p2); a01 = tph(p1, p3, p4); a02 = tph(p2, p4, p5); a11 = tp(p3, p4); a12 = tp(p4, p5)
+ *   p0 = tph(a00, a01, a02) + s Q00; p1 = tp(a01, a02) + s Q01; p2 = a02 + s Q02;
+ *   p3 = tp(a11, a12) + s Q11; p4 = a12 + s Q12; p5 = p5 + s Q22               (P = A Phi' + s Q) */
+#define TPH(d, a, b, c) MUL(RT6, KT, b), ADD(RT6, a, RT6), MUL(RT7, KH, c), ADD(d, RT6, RT7)
+#define TP(d, a, b) MUL(RT6, KT, b), ADD(d, a, RT6)
+#define SQ(d, a, q) MUL(RT7, FQS, q), ADD(d, a, RT7)
+static __code const uint8_t PREDICT[] = {
+    ADD(RT0, FX2, FC), TPH(FX0, FX0, FX1, RT0), TP(FX1, FX1, RT0),
+    TPH(RT1, FP0, FP1, FP2), TPH(RT2, FP1, FP3, FP4), TPH(RT3, FP2, FP4, FP5), TP(RT4, FP3, FP4), TP(RT5, FP4, FP5),
+    TPH(FP0, RT1, RT2, RT3), SQ(FP0, FP0, KQ00), TP(FP1, RT2, RT3), SQ(FP1, FP1, KQ01), SQ(FP2, RT3, KQ02),
+    TP(FP3, RT4, RT5), SQ(FP3, FP3, KQ11), SQ(FP4, RT5, KQ12), SQ(FP5, FP5, KQ22),
+};
 
-static float tp(float a, float b)
-{
-    return a + WG_T * b;
-}
-
-/* Time update with the previous step's known acceleration held over T. */
 void wg_akf_predict(void)
 {
-    float a00, a01, a02, a11, a12, s, ca;
-    WG_XDATA float *p = F.p;
-    if (!F.initialized)
-        return;
-    /* x = Phi x + G c */
-    ca = F.x[2] + F.c;
-    F.x[0] = tph(F.x[0], F.x[1], ca);
-    F.x[1] = tp(F.x[1], ca);
-    /* A = Phi P */
-    a00 = tph(p[0], p[1], p[2]);
-    a01 = tph(p[1], p[3], p[4]);
-    a02 = tph(p[2], p[4], p[5]);
-    a11 = tp(p[3], p[4]);
-    a12 = tp(p[4], p[5]);
-    /* P = A Phi' + s Q */
-    s = F.q_scale;
-    p[0] = tph(a00, a01, a02) + s * WG_Q00;
-    p[1] = tp(a01, a02) + s * WG_Q01;
-    p[2] = a02 + s * WG_Q02;
-    p[3] = tp(a11, a12) + s * WG_Q11;
-    p[4] = a12 + s * WG_Q12;
-    p[5] = p[5] + s * WG_Q22;
+    if (F.initialized)
+        VM(PREDICT);
 }
 
 /* One gated scalar update with H = e_col (the range, col 0, and the speed, col 1): y = z - x_col,
@@ -149,6 +195,61 @@ static uint8_t gated_update(uint8_t col, float z, float R, WG_XDATA uint8_t *con
     return 0;
 }
 
+/* e^x for |x| <~ 1: the (2,2) Pade approximant (12 + 6x + x^2) / (12 - 6x + x^2), firmware.aids.exp_lag
+ * (no expf is linked); own_motion's wheel lag (wg_fw.c) and the Tobit update's normal density */
+float wg_pade(float x)
+{
+    float d = x * x + 12.0f;
+    x = 6.0f * x;
+    return (d + x) / (d - x);
+}
+
+#if WG_CENSOR
+/* The Tobit update on an echo timeout, estimation.kf.KalmanFilter._censored_update: the range was beyond
+ * the reach b (referred to the trigger with the predicted u), or the echo dropped out (probability p):
+ *   S = P00 + R, s = sqrt(S), a = (b - r)/s, E = exp(-a^2/2) = Pade(-a^2/128)^64,
+ *   M = E t (b1 + t (b2 + ... + t b5)) = sqrt(2 pi) Q(|a|), t = 1/(1 + p_AS |a|) (Abramowitz & Stegun 26.2.17),
+ *   ell = (1-p) phi(a) / (p + (1-p) Q(a)) = E / (K + M) (a >= 0), E / (K2 - M) (a < 0),
+ *   x = x + c ell / s,  P = P - (ell (ell - a) / S) c c',  c = column 0 of P (entries 5 .. 0: c stays old).
+ * Nothing for a^2 > 64. Registers: RT0 S, RT1 s, RT2 a, RT3 E, RT4 t, RT5 M, ell; RT6 ell/s, RT7 kappa. */
+#define PUPD(d, i, j) MUL(RT0, RT7, i), MUL(RT0, RT0, j), SUB(d, d, RT0)
+static __code const uint8_t TOBIT_S[] = {ADD(RT0, FP0, KR)};
+static __code const uint8_t TOBIT_A[] = {      /* a, and -a^2/128 in RT3 */
+    MUL(RT2, FX1, KHALF), SUB(RT2, KREACH, RT2), SUB(RT2, RT2, FX0), DIV(RT2, RT2, RT1),
+    MUL(RT3, RT2, RT2), MUL(RT3, RT3, KM128),
+};
+static __code const uint8_t TOBIT_E[] = {      /* E: six squarings; t */
+    MUL(RT3, RT3, RT3), MUL(RT3, RT3, RT3), MUL(RT3, RT3, RT3), MUL(RT3, RT3, RT3), MUL(RT3, RT3, RT3),
+    MUL(RT3, RT3, RT3),
+    MUL(RT4, KP, RT4), ADD(RT4, KONE, RT4), DIV(RT4, KONE, RT4),
+    MUL(RT5, KB5, RT4), ADD(RT5, RT5, KB4), MUL(RT5, RT5, RT4), ADD(RT5, RT5, KB3), MUL(RT5, RT5, RT4),
+    ADD(RT5, RT5, KB2), MUL(RT5, RT5, RT4), ADD(RT5, RT5, KB1), MUL(RT5, RT5, RT4), MUL(RT5, RT3, RT5),
+};
+static __code const uint8_t TOBIT_UPD[] = {   /* ell, the gains, x and P */
+    DIV(RT5, RT3, RT5), DIV(RT6, RT5, RT1), SUB(RT7, RT5, RT2), MUL(RT7, RT5, RT7), DIV(RT7, RT7, RT0),
+    MUL(RT4, FP0, RT6), ADD(FX0, FX0, RT4), MUL(RT4, FP1, RT6), ADD(FX1, FX1, RT4),
+    MUL(RT4, FP2, RT6), ADD(FX2, FX2, RT4),
+    PUPD(FP5, FP2, FP2), PUPD(FP4, FP1, FP2), PUPD(FP3, FP1, FP1),
+    PUPD(FP2, FP0, FP2), PUPD(FP1, FP0, FP1), PUPD(FP0, FP0, FP0),
+};
+static __code const uint8_t TOBIT_KM[] = {SUB(RT5, KK2, RT5)};  /* a < 0 */
+static __code const uint8_t TOBIT_KP[] = {ADD(RT5, KK, RT5)};   /* a >= 0 */
+
+static void censored_update(void)
+{
+    VM(TOBIT_S);
+    V.t[RT1] = wg_root(V.t[RT0]);
+    VM(TOBIT_A);
+    if (V.t[RT3] < -0.5f)  /* a^2 > 64 */
+        return;
+    V.t[RT3] = wg_pade(V.t[RT3]);
+    V.t[RT4] = fabsf(V.t[RT2]);
+    VM(TOBIT_E);
+    vm(V.t[RT2] < 0.0f ? TOBIT_KM : TOBIT_KP, 1);
+    VM(TOBIT_UPD);
+}
+#endif
+
 /* Measurement update (and the initialization on the first range).
  * Returns 1 if the layer must run this cycle (Python: _after_update called). */
 uint8_t wg_akf_update(uint8_t have_z, float z, float c, uint8_t have_zu, float zu)
@@ -179,6 +280,10 @@ uint8_t wg_akf_update(uint8_t have_z, float z, float c, uint8_t have_zu, float z
     }
     if (have_z)
         F.rejected = gated_update(0, z, WG_R, &F.consecutive);
+#if WG_CENSOR
+    else if (wg_in.flags & WG_IN_TIMEOUT)
+        censored_update();
+#endif
     if (have_zu)  /* speed: H = e_1, c = column 1 of P; gated like a range outlier */
         F.rejected_u = gated_update(1, zu, WG_R_U, &F.consecutive_u);
     return 1;

@@ -48,8 +48,8 @@ float wg_wrap(float angle)
 }
 
 /* square root by Newton's method from the halved exponent (3 steps reach float32 precision): libm's
- * sqrtf would cost 0.9 KB of flash */
-static float root(float x)
+ * sqrtf would cost 0.9 KB of flash (also the Tobit update's, wg_akf.c) */
+float wg_root(float x)
 {
     union { float f; uint32_t u; } g;
     uint8_t i;
@@ -87,7 +87,7 @@ void wg_ap_bearing(uint8_t leader)
         bearing_now = wg_d2 > 1.0f ? wg_wrap(wg_beta - wg_in.heading) : 0.0f;
         los = wg_in.heading + bearing_now;
         have_los = 1;
-        wg_radio_r = root(wg_d2);
+        wg_radio_r = wg_root(wg_d2);
     } else {
         bearing_now = have_los ? wg_wrap(los - wg_in.heading) : 0.0f;
     }

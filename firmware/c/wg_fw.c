@@ -62,15 +62,13 @@ static WG_XDATA uint32_t own_ticks;    /* own_motion's echo time, Timer0 counts 
  * when the echo comes during the aids, and the stack has little to spare). */
 static void own_motion(void)
 {
-    float e, x, d, c;
+    float e, x, c;
     c = 0.5f * (cmd_l + cmd_r);                 /* cmd */
     e = 0.5f * wg_in.own_speed - c;             /* v_read - cmd */
     x = WG_TIMEOUT_PER_TAU;                     /* tof / tau */
     if (own_ticks)
         x = (float)own_ticks * WG_TICK_PER_TAU;
-    d = x * x + 12.0f;
-    x = 6.0f * x;
-    e = e * ((d + x) / (d - x));                /* e^x: Pade (2,2), firmware.aids.exp_lag (no expf is linked) */
+    e = e * wg_pade(x);                         /* e^x: Pade (2,2), firmware.aids.exp_lag (no expf is linked) */
     wg_in.own_speed = c + e;
     e = e * -WG_INV_WHEEL_TAU;
     if (e < -WG_MAX_WHEEL_ACCEL)
@@ -89,9 +87,13 @@ uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile
     /* 1. range_from_echo: r = c(T) n tick / 2 (z below, after the encoders) */
     have_z = echo_ticks != 0 && echo_ticks <= WG_ECHO_MAX_COUNTS;
     /* 2. the leader state (newest accepted) */
+#if WG_CENSOR
+    wg_in.flags = have_z ? 0 : WG_IN_TIMEOUT;  /* no echo at all: the Tobit update's "beyond reach" */
+#else
     wg_in.flags = 0;
+#endif
     if (wg_leader.valid) {
-        wg_in.flags = WG_IN_LEADER;
+        wg_in.flags |= WG_IN_LEADER;
         /* leader_ms, lx, ly, lheading, lspeed, laccel <- t_ms, x, y, heading, speed, accel: the same
          * 24 bytes in the same order in both records (checked below), one copy instead of six */
         memcpy((void *)&wg_in.leader_ms, (void *)&wg_leader.t_ms, sizeof(uint32_t) + 5 * sizeof(float));

@@ -36,6 +36,17 @@
 #define WG_S_MIN 0.03f
 #define WG_S_MAX 1.0f
 #define WG_SLOPE 0.033448275f
+#define WG_CENSOR 0
+#define WG_CENSOR_REACH 0.0f
+#define WG_CENSOR_HALF_TOF 0.0f
+#define WG_TOBIT_P 0.2316419f
+#define WG_TOBIT_B1 0.31938154f
+#define WG_TOBIT_B2 -0.35656378f
+#define WG_TOBIT_B3 1.7814779f
+#define WG_TOBIT_B4 -1.8212559f
+#define WG_TOBIT_B5 1.3302745f
+#define WG_TOBIT_K 0.05115568f
+#define WG_TOBIT_K2 2.5577838f
 #define WG_GUARD_ENABLED 1
 #define WG_R_WARN 12.0f
 #define WG_R_RELEASE 12.5f

@@ -23,7 +23,47 @@ import math
 import numpy as np
 from scipy.stats import chi2
 
-__all__ = ["KalmanFilter", "SingerKF", "gate_threshold"]
+__all__ = ["KalmanFilter", "SingerKF", "gate_threshold", "TOBIT_P", "TOBIT_B", "tobit_constants", "tobit_ell"]
+
+# The censored update's normal tail, in the form the 8051 computes it (firmware/c/wg_akf.c): the upper
+# tail Q(a) = 1 - Phi(a), a >= 0, as phi(a) t (b1 + t (b2 + ... + t b5)), t = 1/(1 + TOBIT_P a)
+# (Abramowitz & Stegun 26.2.17, |error| < 7.5e-8), and phi from exp(-a^2/2) = Pade(-a^2/128)^64
+TOBIT_P = 0.2316419
+TOBIT_B = (0.319381530, -0.356563782, 1.781477937, -1.821255978, 1.330274429)
+TOBIT_A2_MAX = 64.0  # |a| > 8: the timeout says nothing the prior does not (ell < 1e-8 for p >= 1e-6)
+_SQRT_2PI = math.sqrt(2.0 * math.pi)
+
+
+def tobit_constants(p: float) -> tuple[float, float]:
+    """(K, K2) = (sqrt(2 pi) p / (1 - p), K + sqrt(2 pi)) for the dropout probability ``p``."""
+    k = _SQRT_2PI * p / (1.0 - p)
+    return k, k + _SQRT_2PI
+
+
+def _pade_exp(x: float) -> float:
+    """e^x, (2,2) Pade approximant (firmware.aids.exp_lag; the C's wg_pade)."""
+    d = x * x + 12.0
+    x = 6.0 * x
+    return (d + x) / (d - x)
+
+
+def tobit_ell(alpha: float, k: float, k2: float) -> float:
+    """ell = (1 - p) phi(a) / (p + (1 - p) Q(a)), the censored update's gain factor, as the C computes it.
+
+    ``k, k2`` from :func:`tobit_constants`; NaN for a^2 > TOBIT_A2_MAX (no update).
+    The error against the exact formula (tests/test_tobit.py, reference scipy.stats.norm) is below
+    5e-6 relative for |a| <= 6 (docs/akf.md section 9).
+    """
+    a2 = alpha * alpha
+    if a2 > TOBIT_A2_MAX:  # the C: -a^2/128 < -0.5
+        return math.nan
+    e = _pade_exp(a2 * -0.0078125)
+    for _ in range(6):
+        e = e * e  # exp(-a^2/128)^64 = exp(-a^2/2)
+    t = 1.0 / (1.0 + TOBIT_P * abs(alpha))
+    b1, b2, b3, b4, b5 = TOBIT_B
+    m = e * (((((b5 * t + b4) * t + b3) * t + b2) * t + b1) * t)  # sqrt(2 pi) Q(|a|)
+    return e / (k2 - m if alpha < 0.0 else k + m)
 
 
 def gate_threshold(prob: float, dof: int = 1) -> float:
@@ -126,6 +166,7 @@ class KalmanFilter:
         self.censor_reach = None if censor_reach is None else float(censor_reach)
         self.censor_half_tof = float(censor_half_tof)
         self.censor_dropout = float(censor_dropout)
+        self._tobit_k = tobit_constants(self.censor_dropout)
         self.reset()
 
     # -- state ----------------------------------------------------------
@@ -247,30 +288,25 @@ class KalmanFilter:
 
         .. math::
 
-            w = \frac{(1-p) Q}{p + (1-p) Q},\quad \lambda = \frac{\varphi(\alpha)}{Q},\quad
-            \ell = w \lambda,\qquad
+            \ell = \frac{(1-p) \varphi(\alpha)}{p + (1-p) Q},\qquad
             x^+ = x + c \ell / s,\quad P^+ = P - c c^T \ell (\ell - \alpha) / S
 
         (the truncated normal's mean m + s lambda and variance
-        S (1 - lambda (lambda - alpha)), mixed with the prior). Exactly the
-        first two moments of the true posterior (tested against numerical
-        integration); ignoring the timeout instead biases r-hat low near the
+        S (1 - lambda (lambda - alpha)), lambda = phi/Q, mixed with the prior
+        with weight w = (1-p)Q / (p + (1-p)Q); ell = w lambda). phi and Q
+        are computed as the 8051 does (:func:`tobit_ell`: a rational tail
+        approximation and a Pade exponential, < 5e-6 relative error); the
+        first two moments of the true posterior are tested against numerical
+        integration. Ignoring the timeout instead biases r-hat low near the
         edge of reach, where the echoes that do come are the short ones.
-        Returns True if the state moved.
+        Returns True if the state moved (nothing for |alpha| > 8).
         """
         p00, p01, p02 = self.P[0], self.P[1], self.P[2]
         S = p00 + self.R
         s = math.sqrt(S)
-        b = self.censor_reach - self.x[1] * self.censor_half_tof
-        alpha = (b - self.x[0]) / s
-        Q = 0.5 * math.erfc(alpha / math.sqrt(2.0))
-        p = self.censor_dropout
-        den = p + (1.0 - p) * Q
-        if Q <= 0.0 or den <= 0.0:
-            return False
-        lam = math.exp(-0.5 * alpha * alpha) / (math.sqrt(2.0 * math.pi) * Q)
-        ell = (1.0 - p) * Q / den * lam
-        if not ell > 1e-12:
+        alpha = (self.censor_reach - self.x[1] * self.censor_half_tof - self.x[0]) / s
+        ell = tobit_ell(alpha, *self._tobit_k)
+        if ell != ell:
             return False
         self.censored += 1
         g = ell / s

@@ -23,6 +23,7 @@ from ..acoustics import speed_of_sound
 from ..config import Scenario
 from ..errors import UsageError
 from ..estimation.akf import AdaptiveKalmanFilter
+from ..estimation.kf import TOBIT_B, TOBIT_P, tobit_constants
 from ..estimation.registry import make_estimator
 
 __all__ = ["FIRMWARE_FILTERS", "CLOCKS", "DEFAULT_CLOCK", "FirmwareParams", "firmware_params",
@@ -132,9 +133,6 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
     if not isinstance(f, AdaptiveKalmanFilter) or not f._fast:
         raise UsageError(f"filter {filter_name!r} of scenario {scn.name!r} is not the default AKF hot path "
                          "(range-only layer, M = 3, smoothed detector, qscale): the C does not implement it")
-    if scn.filter.censor:
-        raise UsageError(f"scenario {scn.name!r}: filter.censor = true (the Tobit update of an echo timeout) is "
-                         "not in the 8051 image (no flash for the normal pdf/cdf; docs/akf.md): set it false")
     if scn.guard.trigger == "probabilistic":
         raise UsageError(f"scenario {scn.name!r}: guard.trigger = 'probabilistic' is not in the 8051 image "
                          "(it implements 'threshold' and 'predictive'; docs/alerting.md): choose one of those")
@@ -172,6 +170,7 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
         "WG_S_MAX": _f32(s_max),
         "WG_SLOPE": _f32(slope),
     }
+    d |= _censor_defines(f)
     gc = scn.guard
     d |= {
         "WG_GUARD_ENABLED": str(int(guard_enabled)),
@@ -214,6 +213,21 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
     }
     d |= _board_defines(scn, clock)
     return FirmwareParams(scn.name, filter_name, d)
+
+
+def _censor_defines(f) -> dict[str, str]:
+    """The Tobit update of an echo timeout (filter.censor; kf.KalmanFilter._censored_update, wg_akf.c)."""
+    on = f.censor_reach is not None
+    k, k2 = tobit_constants(f.censor_dropout)
+    return {
+        "WG_CENSOR": str(int(on)),
+        "WG_CENSOR_REACH": _f32(f.censor_reach if on else 0.0),
+        "WG_CENSOR_HALF_TOF": _f32(f.censor_half_tof),
+        "WG_TOBIT_P": _f32(TOBIT_P),
+        **{f"WG_TOBIT_B{i + 1}": _f32(b) for i, b in enumerate(TOBIT_B)},
+        "WG_TOBIT_K": _f32(k),
+        "WG_TOBIT_K2": _f32(k2),
+    }
 
 
 def _board_defines(scn: Scenario, clock: str) -> dict[str, str]:

@@ -72,6 +72,11 @@ def akf_float32(params: FirmwareParams, vec: CycleVectors, sdcc: bool = True) ->
     SMIN, SMAX, SLOPE, P0_U, P0_A, LP0 = (const(k) for k in ("WG_S_MIN", "WG_S_MAX", "WG_SLOPE", "WG_P0_U",
                                                            "WG_P0_A", "WG_LAYER_P0"))
     use_input, use_speed, max_rej = d["WG_USE_INPUT"] == "1", d["WG_USE_SPEED"] == "1", int(d["WG_MAX_REJECTS"])
+    censor = d.get("WG_CENSOR") == "1"
+    if censor:
+        REACH, HALF, TP, TK, TK2 = (const(k) for k in ("WG_CENSOR_REACH", "WG_CENSOR_HALF_TOF", "WG_TOBIT_P",
+                                                     "WG_TOBIT_K", "WG_TOBIT_K2"))
+        TB = [const(f"WG_TOBIT_B{i}") for i in range(1, 6)]
     zero, one, two = F(0.0), F(1.0), F(2.0)
     s, n = vec.stream, len(vec)
     out = {k: np.full(n, math.nan, dtype=np.float32) for k in ("r", "u", "a", "var_r", "q_scale")}
@@ -99,6 +104,51 @@ def akf_float32(params: FirmwareParams, vec: CycleVectors, sdcc: bool = True) ->
         st["p12"] = st["p12"] - k1 * c2 - c1 * k2 + S * k1 * k2
         st["p22"] = st["p22"] - k2 * c2 - c2 * k2 + S * k2 * k2
 
+    def root(x):
+        # wg_control.c: wg_root (halved exponent, three Newton steps)
+        if x <= zero:
+            return zero
+        u = np.float32(float(x)).view(np.uint32)
+        g = F(np.uint32((int(u) >> 1) + 0x1FC00000).view(np.float32))
+        for _ in range(3):
+            g = F(0.5) * (g + x / g)
+        return g
+
+    def pade(x):
+        # wg_akf.c: wg_pade
+        dd = x * x + F(12.0)
+        x = F(6.0) * x
+        return (dd + x) / (dd - x)
+
+    def censored():
+        # wg_akf.c: censored_update (the float machine's programs TOBIT_S .. TOBIT_UPD, in order)
+        S = st["p00"] + R
+        sq = root(S)
+        a = (REACH - st["x1"] * HALF - st["x0"]) / sq
+        e = a * a * F(-0.0078125)
+        if e < F(-0.5):
+            return
+        e = pade(e)
+        t = F(abs(float(a)))
+        for _ in range(6):
+            e = e * e
+        t = one / (one + TP * t)
+        m = TB[4] * t
+        for b in (TB[3], TB[2], TB[1], TB[0]):
+            m = (m + b) * t
+        m = e * m
+        m = TK2 - m if a < zero else TK + m
+        ell = e / m
+        g = ell / sq
+        kap = ell * (ell - a) / S
+        p00, p01, p02 = st["p00"], st["p01"], st["p02"]
+        st["x0"] = st["x0"] + p00 * g
+        st["x1"] = st["x1"] + p01 * g
+        st["x2"] = st["x2"] + p02 * g
+        for key, ci, cj in (("p22", p02, p02), ("p12", p01, p02), ("p11", p01, p01),
+                            ("p02", p00, p02), ("p01", p00, p01), ("p00", p00, p00)):
+            st[key] = st[key] - kap * ci * cj
+
     for k in range(n):
         have_z = s.z[k] == s.z[k]
         have_zu = use_speed and s.zu[k] == s.zu[k]
@@ -125,6 +175,8 @@ def akf_float32(params: FirmwareParams, vec: CycleVectors, sdcc: bool = True) ->
                 else:
                     consecutive = 0
                     joseph(st["p00"], st["p01"], st["p02"], S, y)
+            elif censor:  # every missing echo of a stream is a timeout (vectors.FLAG_TIMEOUT)
+                censored()
             if have_zu:  # gated like a range outlier (kf._speed_update)
                 y = zu - st["x1"]
                 S = st["p11"] + RU

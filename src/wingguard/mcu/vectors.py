@@ -26,9 +26,11 @@ from ..sim import streams as _streams
 from ..sim.streams import Stream, generate_stream
 from ..types import LeaderState
 
-__all__ = ["CycleVectors", "make_vectors", "pack_input", "IN_FORMAT", "IN_SIZE", "FLAG_Z", "FLAG_ZU", "FLAG_LEADER"]
+__all__ = ["CycleVectors", "make_vectors", "pack_input", "IN_FORMAT", "IN_SIZE", "FLAG_Z", "FLAG_ZU", "FLAG_LEADER",
+           "FLAG_TIMEOUT"]
 
 FLAG_Z, FLAG_ZU, FLAG_LEADER = 0x01, 0x02, 0x04
+FLAG_TIMEOUT = 0x08  # no echo: a stream's missing z is a timeout (the Python filter's step(z=None) default)
 IN_FORMAT = "<BfffIfffffffffff"  # wg_in_t, field by field (firmware/c/wg.h)
 IN_SIZE = struct.calcsize(IN_FORMAT)
 
@@ -118,7 +120,8 @@ def pack_input(vec: CycleVectors, k: int) -> bytes:
     s = vec.stream
     z, zu = s.z[k], s.zu[k]
     L = vec.leader[k]
-    flags = (FLAG_Z if z == z else 0) | (FLAG_ZU if zu == zu else 0) | (FLAG_LEADER if L is not None else 0)
+    flags = ((FLAG_Z if z == z else FLAG_TIMEOUT) | (FLAG_ZU if zu == zu else 0)
+             | (FLAG_LEADER if L is not None else 0))
     lx = ly = lh = lv = la = 0.0
     if L is not None:
         lx, ly, lh, lv, la = L.x, L.y, L.heading, L.speed, L.accel_cmd
