@@ -8,7 +8,7 @@ import pytest
 from pydantic import ValidationError
 from scipy.stats import norm
 
-from wingguard.config import GuardConfig
+from wingguard.config import GuardConfig, load_scenario
 from wingguard.guard import Guard
 from wingguard.guard.logic import breach_probability, stopping_minimum
 from wingguard.types import Mode
@@ -192,7 +192,7 @@ def test_campaign_reports_the_rules_side_by_side(tmp_path):
     assert [ln.split(" | ")[1] for ln in rows] == ["threshold", "probabilistic"]
     summary = json.loads((out / "summary.json").read_text())
     for pt in summary["points"]:
-        st = pt["filters"]["akf-radio"]
+        st = pt["filters"][load_scenario("paper").filter.name]  # the scenario's in-loop filter
         assert st["runs_with_nuisance"] <= st["runs_guarded"] == 2
         assert st["timely_alerts"] + st["missed_alerts"] + st["late_alerts"] == st["dangerous_twins"]
         assert st["correct_alerts"] <= st["timely_alerts"]

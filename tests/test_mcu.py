@@ -28,7 +28,8 @@ HAVE_TOOLS = shutil.which("sdcc") is not None and shutil.which("s51") is not Non
 needs_tools = pytest.mark.skipif(not HAVE_TOOLS, reason="SDCC / s51 not installed (apt-get install sdcc sdcc-ucsim)")
 
 # three scenario streams: both shipped scenarios, both firmware filters
-STREAMS = [("paper", "akf-radio", 0), ("paper", "akf", 1), ("bench", "akf-radio", 2)]
+# plus paper's own filter, akf-radio-tobit (the censored update of an echo timeout)
+STREAMS = [("paper", "akf-radio", 0), ("paper", "akf", 1), ("bench", "akf-radio", 2), ("paper", "akf-radio-tobit", 3)]
 CYCLES = 300
 
 
@@ -119,7 +120,8 @@ def test_params_header_times_are_exact():
 
 def test_shipped_default_header_is_the_paper_one():
     text = (mcu_build.firmware_dir() / "default" / "wg_params.h").read_text()
-    assert text == firmware_params(load_scenario("paper"), "akf-radio").header()
+    scn = load_scenario("paper")
+    assert text == firmware_params(scn, scn.filter.name).header()  # the filter paper flies (akf-radio-tobit)
 
 
 def test_vectors_are_the_stream_generators_own_inputs():
@@ -446,6 +448,42 @@ def test_firmware_ranges_boots_on_two_echoes_and_counts_echo_faults(fw_image):
     # a cycle is 100 ms of the part's time: CYCLE marks 100 ms apart (12 s51 clocks per SYSCLK)
     cyc = np.diff(run.marks[:, 0]) / 12 / 22_118_400
     assert np.allclose(cyc, 0.1, atol=2e-5), cyc
+
+
+@needs_tools
+def test_flight_image_takes_a_timeout_as_censored(cache):
+    """filter.censor in the flashable image: on a cycle without an echo, the Tobit update moves r-hat
+    and var_r from the prediction by ell = (1-p) phi(a) / (p + (1-p) Q(a)) (scipy.stats.norm), the
+    prediction read off the same run of an image without it (identical up to that cycle)."""
+    from scipy import stats
+
+    from wingguard.acoustics import speed_of_sound
+    from wingguard.mcu.sim import run_firmware
+
+    scn = load_scenario("paper")
+    ranges = [15.0, 15.1, 15.0, None, 15.1]
+    echoes = [r if r is None else _echo_counts(r, scn) for r in ranges]
+    mbox = [(k, 0.0, 0.0, 0.0, 2000 * k, 2000 * k) for k in range(len(ranges))]
+    logs = {}
+    for on in (False, True):
+        s = scn.with_overrides(**{"filter.censor": on})
+        img = mcu_build.build_image(firmware_params(s), cache=cache, target="firmware")
+        assert img.memory.code + 1024 <= img.memory.limits.code
+        logs[on] = run_firmware(img, echoes, mbox=mbox).logs
+    plain, cens = logs[False], logs[True]
+    for k in (1, 2):  # echoes (cycle 0 is held for the start-up check): the same cycles bit for bit
+        assert (plain[k]["r"], plain[k]["var_r"]) == (cens[k]["r"], cens[k]["var_r"])
+    # cycle 3 timed out: the plain image only predicted (no leader, no radio speed)
+    m, P, u = plain[3]["r"], plain[3]["var_r"], plain[3]["u"]
+    R, p = scn.filter_r, scn.filter.censor_dropout
+    reach = 0.5 * speed_of_sound(scn.sensor.air_temperature) * scn.sensor.echo_timeout
+    S = P + R
+    a = (reach - u * 0.5 * scn.sensor.echo_timeout - m) / math.sqrt(S)
+    ell = (1 - p) * stats.norm.pdf(a) / (p + (1 - p) * stats.norm.sf(a))
+    assert 0.5 < a < 3 and ell > 0.1  # a timeout 1.8 m inside the reach: evidence of a longer range
+    assert cens[3]["r"] == pytest.approx(m + P * ell / math.sqrt(S), abs=2e-5)
+    assert cens[3]["var_r"] == pytest.approx(P - P * P * ell * (ell - a) / S, rel=1e-4)
+    assert cens[3]["r"] > m + 0.01
 
 
 @needs_tools

@@ -79,3 +79,23 @@ def test_closed_loop_timeouts_no_longer_pull_the_range_low():
     assert np.mean(plain) < -0.1  # the bias issue 12 found: timeouts ignored, r-hat low at the edge of reach
     assert np.mean(tobit) - np.mean(plain) > 0.1
     assert abs(np.mean(tobit)) < abs(np.mean(plain)) / 2
+
+
+@pytest.mark.parametrize("p_drop", [0.02, 0.1, 1e-3])
+def test_the_chips_form_of_the_gain_against_scipy(p_drop):
+    """kf.tobit_ell (the rational tail and Pade exponential the 8051 computes) against
+    ell = (1 - p) phi(a) / (p + (1 - p) Q(a)) from scipy.stats.norm: relative error < 5e-5 for
+    |a| <= 3 (where a timeout moves the estimate most), < 2e-4 for |a| <= 6, < 3e-3 up to the cut
+    at |a| = 8 (the Pade error, raised to the 64th power); absolute < 1e-4, and < 3e-6 at the
+    default p = 0.02 (docs/akf.md section 9). Measured: 3.0e-6 / 1.6e-4 / 2.8e-3, 2.0e-6 at p = 0.02."""
+    from wingguard.estimation.kf import tobit_constants, tobit_ell
+
+    k = tobit_constants(p_drop)
+    a = np.linspace(-8.0, 8.0, 1601)
+    exact = (1 - p_drop) * stats.norm.pdf(a) / (p_drop + (1 - p_drop) * stats.norm.sf(a))
+    got = np.array([tobit_ell(x, *k) for x in a])
+    rel = np.abs(got - exact) / exact
+    assert rel[np.abs(a) <= 3].max() < 5e-5
+    assert rel[np.abs(a) <= 6].max() < 2e-4
+    assert rel.max() < 3e-3 and np.abs(got - exact).max() < (3e-6 if p_drop == 0.02 else 1e-4)
+    assert math.isnan(tobit_ell(8.01, *k)) and math.isnan(tobit_ell(-8.01, *k))  # beyond the cut: no update

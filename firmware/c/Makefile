@@ -1,4 +1,4 @@
-# Standalone builds with the default (paper / akf-radio, 22.1184 MHz) parameters.
+# Standalone builds with the default (paper / akf-radio-tobit, 22.1184 MHz) parameters.
 # `wingguard mcu-image SCENARIO --out FILE.hex` builds the flashable image for any scenario;
 # `wingguard mcu-budget` and `wingguard mcu-check` drive the images on s51.
 #

@@ -8,7 +8,8 @@
  *
  *   wg_aids_*      wingguard.firmware.aids.radio_aids
  *   wg_akf_*       wingguard.estimation.kf.KalmanFilter.step (predict, range
- *                  update with NIS gate, Joseph form, _speed_update) and
+ *                  update with NIS gate, Joseph form, _censored_update,
+ *                  _speed_update) and
  *                  wingguard.estimation.akf.AdaptiveKalmanFilter
  *                  ._after_update_fast (range-only weight layer, M = 3,
  *                  forgetting with the p_max bound, smoothed detector,
@@ -24,7 +25,7 @@
  * static (XRAM under --model-large).
  *
  * The parameters come from wg_params.h, generated from a scenario by
- * wingguard.mcu (firmware/c/default/wg_params.h is the `paper` / `akf-radio` one).
+ * wingguard.mcu (firmware/c/default/wg_params.h is the `paper` / `akf-radio-tobit` one).
  */
 #ifndef WG_H_INCLUDED
 #define WG_H_INCLUDED

@@ -9,6 +9,7 @@
  *   y = z - H X ; S = H P H' + R ; gate: y^2/S > gate (at most MAX_REJECTS in a row)
  *   K = P H' / S ; X = X + K y ; P = (I-KH) P (I-KH)' + K R K'   (Joseph form)
  *   speed: the same with H = e_1 and R_u
+ *   timeout (WG_CENSOR): the Tobit update "z > reach" (censored_update below)
  *   layer: nu = r - B'W ; g = P^w B ; s = B'g + xi ; K^w = g/s ;
  *          W += K^w nu ; P^w -= K^w g' ; P^w /= lambda while tr P^w < p_max
  *          -- computed in difference coordinates (see wg_akf_layer): the
@@ -280,7 +281,10 @@ uint8_t wg_akf_update(uint8_t have_z, float z, float c, uint8_t have_zu, float z
     }
     if (have_z)
         F.rejected = gated_update(0, z, WG_R, &F.consecutive);
-#if WG_CENSOR
+#if WG_CENSOR && WG_USE_SPEED
+    else if ((wg_in.flags & WG_IN_TIMEOUT) && have_zu)  /* radio-aided: only with the radio fresh (kf.step) */
+        censored_update();
+#elif WG_CENSOR
     else if (wg_in.flags & WG_IN_TIMEOUT)
         censored_update();
 #endif

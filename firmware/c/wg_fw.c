@@ -137,6 +137,9 @@ uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile
         }
         reacq_have = have_z;
         reacq_z = z;
+#if WG_CENSOR
+        wg_in.flags &= ~WG_IN_TIMEOUT;  /* no Tobit update on a lost track: its estimate is a coasting guess */
+#endif
         if (was_valid)
             have_z = 0;
     }

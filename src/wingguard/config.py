@@ -257,10 +257,11 @@ class FilterConfig(_Section):
     singer_s_min: PosFloat = 0.3  # akf-singer: Q scale in steady flight (from benchmarks/akf_singer_study.py)
     speed_var: PosFloat = 0.01  # (m/s)^2, assumed variance of the radio-aided speed
     aid_timeout: PosFloat = 0.5  # s, radio data older than this is not used
-    # an echo timeout as the censored measurement "r > reach" (Tobit update, estimation/kf.py); off by
-    # default because the 8051 image does not implement it (mcu-image refuses it; docs/akf.md)
+    # an echo timeout as the censored measurement "r > reach" (Tobit update, estimation/kf.py, and the
+    # 8051's wg_akf.c); off unless a scenario sets it (paper does: docs/akf.md section 9)
     censor: bool = False
-    censor_dropout: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.02  # P(no echo | leader within reach)
+    # P(no echo | leader within reach); >= 1e-6: the update stops at |alpha| > 8, where ell < 1e-8 only then
+    censor_dropout: Annotated[float, Field(ge=1e-6, lt=1.0)] = 0.02
 
 
 class GuardConfig(_Section):

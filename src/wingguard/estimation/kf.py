@@ -51,8 +51,9 @@ def tobit_ell(alpha: float, k: float, k2: float) -> float:
     """ell = (1 - p) phi(a) / (p + (1 - p) Q(a)), the censored update's gain factor, as the C computes it.
 
     ``k, k2`` from :func:`tobit_constants`; NaN for a^2 > TOBIT_A2_MAX (no update).
-    The error against the exact formula (tests/test_tobit.py, reference scipy.stats.norm) is below
-    5e-6 relative for |a| <= 6 (docs/akf.md section 9).
+    Against the exact formula (tests/test_tobit.py, reference scipy.stats.norm), p = 0.02: relative
+    error <= 3.0e-6 for |a| <= 3, 1.6e-4 for |a| <= 6, 2.8e-3 at the cut |a| = 8 (the Pade error
+    raised to the 64th power), absolute <= 2.0e-6 (docs/akf.md section 9).
     """
     a2 = alpha * alpha
     if a2 > TOBIT_A2_MAX:  # the C: -a^2/128 < -0.5
@@ -267,7 +268,10 @@ class KalmanFilter:
                 k0, k1, k2 = p00 / S, p01 / S, p02 / S
                 self.x = [x0 + k0 * y, x1 + k1 * y, x2 + k2 * y]
                 self.P = _joseph(self.P, p00, p01, p02, S, k0, k1, k2)
-        elif self.censor_reach is not None and (timeout if timeout is not None else True):
+        elif (self.censor_reach is not None and (timeout if timeout is not None else True)
+              and (zu is not None or not self.use_speed)):
+            # a radio-aided filter censors only with the radio fresh: without it (an outage) a timeout
+            # is as likely the leader out of the cone in a turn as beyond reach (docs/akf.md section 9)
             self.rejected = False
             self.nis = math.nan
             updated = self._censored_update()
@@ -295,7 +299,7 @@ class KalmanFilter:
         S (1 - lambda (lambda - alpha)), lambda = phi/Q, mixed with the prior
         with weight w = (1-p)Q / (p + (1-p)Q); ell = w lambda). phi and Q
         are computed as the 8051 does (:func:`tobit_ell`: a rational tail
-        approximation and a Pade exponential, < 5e-6 relative error); the
+        approximation and a Pade exponential, absolute error <= 2e-6 at p = 0.02); the
         first two moments of the true posterior are tested against numerical
         integration. Ignoring the timeout instead biases r-hat low near the
         edge of reach, where the echoes that do come are the short ones.

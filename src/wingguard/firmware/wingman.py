@@ -233,7 +233,7 @@ class WingmanFirmware:
         # the radio range while recovering, or the first of two while re-acquiring a lost track)
         self.timeouts = self.timeouts + 1 if z is None else 0
         if getattr(f, "censor_reach", None) is not None:  # filter.censor: a timeout is "beyond reach"
-            f.step(z, c, zu, timeout=echo.ticks is None)
+            f.step(z, c, zu, timeout=echo.ticks is None and not lost)  # none on a lost track: r-hat is coasting
         else:
             f.step(z, c, zu)
         if z is not None and not getattr(f, "rejected", False):

@@ -13,7 +13,7 @@ __all__ = ["add_commands"]
 def _common(p) -> None:
     p.add_argument("scenario", nargs="?", default="paper", help="shipped name or TOML path (default: paper)")
     p.add_argument("--filter", default=None, metavar="NAME",
-                   help="akf-radio or akf (default: the scenario's filter)")
+                   help="akf-radio, akf or their -tobit rows (default: the scenario's filter)")
     p.add_argument("--seed", type=int, default=0, help="stream seed (default 0)")
     p.add_argument("--cycles", type=int, default=300, help="cycles to simulate (default 300)")
     p.add_argument("--model", default=None, metavar="MODEL",
@@ -30,7 +30,7 @@ def add_commands(sub) -> None:
                                    "1 KB of flash free, or a UART baud the clock cannot make within 2 %.")
     i.add_argument("scenario", nargs="?", default="paper", help="shipped name or TOML path (default: paper)")
     i.add_argument("--out", required=True, metavar="FILE.hex", help="Intel HEX file to write")
-    i.add_argument("--filter", default=None, metavar="NAME", help="akf-radio or akf (default: the scenario's)")
+    i.add_argument("--filter", default=None, metavar="NAME", help="akf-radio, akf or their -tobit rows (default: the scenario's)")
     i.add_argument("--clock", default="22.1184M", metavar="CLOCK",
                    help="SYSCLK: 22.1184M (external crystal, default) or 16M (internal oscillator)")
     i.set_defaults(func=_cmd_image)

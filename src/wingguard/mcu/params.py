@@ -29,7 +29,8 @@ from ..estimation.registry import make_estimator
 __all__ = ["FIRMWARE_FILTERS", "CLOCKS", "DEFAULT_CLOCK", "FirmwareParams", "firmware_params",
            "write_params_header", "baud_setting", "parse_clock"]
 
-FIRMWARE_FILTERS = ("akf-radio", "akf")  # the rows the C implements (the default hot path)
+# the rows the C implements (the default hot path; -tobit: with the censored update of a timeout)
+FIRMWARE_FILTERS = ("akf-radio", "akf", "akf-radio-tobit", "akf-tobit")
 
 # SYSCLK choices of the C8051F015: the external crystal (exact UART bauds) or the internal
 # oscillator at its top setting (OSCICN.IFCN = 11; +-20 % before calibration)

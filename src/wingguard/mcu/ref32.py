@@ -175,7 +175,7 @@ def akf_float32(params: FirmwareParams, vec: CycleVectors, sdcc: bool = True) ->
                 else:
                     consecutive = 0
                     joseph(st["p00"], st["p01"], st["p02"], S, y)
-            elif censor:  # every missing echo of a stream is a timeout (vectors.FLAG_TIMEOUT)
+            elif censor and (have_zu or not use_speed):  # a stream's missing echo is a timeout (vectors.FLAG_TIMEOUT)
                 censored()
             if have_zu:  # gated like a range outlier (kf._speed_update)
                 y = zu - st["x1"]
