@@ -452,9 +452,10 @@ def test_firmware_ranges_boots_on_two_echoes_and_counts_echo_faults(fw_image):
 
 @needs_tools
 def test_flight_image_takes_a_timeout_as_censored(cache):
-    """filter.censor in the flashable image: on a cycle without an echo, the Tobit update moves r-hat
-    and var_r from the prediction by ell = (1-p) phi(a) / (p + (1-p) Q(a)) (scipy.stats.norm), the
-    prediction read off the same run of an image without it (identical up to that cycle)."""
+    """The Tobit update in the flashable image: on a cycle without an echo, akf-tobit moves r-hat and
+    var_r from the prediction by ell = (1-p) phi(a) / (p + (1-p) Q(a)) (scipy.stats.norm), the
+    prediction read off the same run of the akf image (identical up to that cycle). The range-only
+    row: there is no radio here, and a radio-aided filter censors only with the radio fresh."""
     from scipy import stats
 
     from wingguard.acoustics import speed_of_sound
@@ -465,9 +466,9 @@ def test_flight_image_takes_a_timeout_as_censored(cache):
     echoes = [r if r is None else _echo_counts(r, scn) for r in ranges]
     mbox = [(k, 0.0, 0.0, 0.0, 2000 * k, 2000 * k) for k in range(len(ranges))]
     logs = {}
-    for on in (False, True):
-        s = scn.with_overrides(**{"filter.censor": on})
-        img = mcu_build.build_image(firmware_params(s), cache=cache, target="firmware")
+    for on, row in ((False, "akf"), (True, "akf-tobit")):
+        img = mcu_build.build_image(firmware_params(scn, row), cache=cache, target="firmware")
+        assert img.params.defines["WG_CENSOR"] == str(int(on))
         assert img.memory.code + 1024 <= img.memory.limits.code
         logs[on] = run_firmware(img, echoes, mbox=mbox).logs
     plain, cens = logs[False], logs[True]
@@ -484,6 +485,10 @@ def test_flight_image_takes_a_timeout_as_censored(cache):
     assert cens[3]["r"] == pytest.approx(m + P * ell / math.sqrt(S), abs=2e-5)
     assert cens[3]["var_r"] == pytest.approx(P - P * P * ell * (ell - a) / S, rel=1e-4)
     assert cens[3]["r"] > m + 0.01
+    # paper's akf-radio-tobit without a radio: no Tobit update (the timeout may be the cone), as akf-radio
+    radio = [run_firmware(mcu_build.build_image(firmware_params(scn, row), cache=cache, target="firmware"),
+                          echoes, mbox=mbox).logs[3] for row in ("akf-radio", "akf-radio-tobit")]
+    assert (radio[0]["r"], radio[0]["var_r"]) == (radio[1]["r"], radio[1]["var_r"])
 
 
 @needs_tools

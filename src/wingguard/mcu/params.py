@@ -40,7 +40,9 @@ BAUD_TOLERANCE = 0.02  # a UART frame tolerates about +-2 % (half a bit over 10 
 WD_CHECKIN_MS = 30     # the timebase services the watchdog only within this long of a check-in
 # CIP-51 clocks the no-echo branch may take when computed ahead of the echo timeout: the measured
 # worst (`wingguard mcu-budget`, flight image, UART saturated at 115200 Bd: 144,853) plus 10 %;
-# the branch starts that long before the timeout (rounded up to whole ms)
+# the branch starts that long before the timeout (rounded up to whole ms). With the Tobit update of a
+# timeout (akf-radio-tobit, paper's) the branch measures 197,583 and ends ~0.9 ms after the timeout, inside
+# the period (docs/mcu.md F.3): the point is kept, since moving it earlier makes more echoes late
 AHEAD_CLOCKS = 160_000
 XTAL_POLLS = 4000      # bounded wait for the crystal's XTLVLD at the 2 MHz reset clock (~20 ms)
 
