@@ -23,12 +23,14 @@ from ..acoustics import speed_of_sound
 from ..config import Scenario
 from ..errors import UsageError
 from ..estimation.akf import AdaptiveKalmanFilter
+from ..estimation.kf import TOBIT_B, TOBIT_P, tobit_constants
 from ..estimation.registry import make_estimator
 
 __all__ = ["FIRMWARE_FILTERS", "CLOCKS", "DEFAULT_CLOCK", "FirmwareParams", "firmware_params",
            "write_params_header", "baud_setting", "parse_clock"]
 
-FIRMWARE_FILTERS = ("akf-radio", "akf")  # the rows the C implements (the default hot path)
+# the rows the C implements (the default hot path; -tobit: with the censored update of a timeout)
+FIRMWARE_FILTERS = ("akf-radio", "akf", "akf-radio-tobit", "akf-tobit")
 
 # SYSCLK choices of the C8051F015: the external crystal (exact UART bauds) or the internal
 # oscillator at its top setting (OSCICN.IFCN = 11; +-20 % before calibration)
@@ -38,7 +40,9 @@ BAUD_TOLERANCE = 0.02  # a UART frame tolerates about +-2 % (half a bit over 10 
 WD_CHECKIN_MS = 30     # the timebase services the watchdog only within this long of a check-in
 # CIP-51 clocks the no-echo branch may take when computed ahead of the echo timeout: the measured
 # worst (`wingguard mcu-budget`, flight image, UART saturated at 115200 Bd: 144,853) plus 10 %;
-# the branch starts that long before the timeout (rounded up to whole ms)
+# the branch starts that long before the timeout (rounded up to whole ms). With the Tobit update of a
+# timeout (akf-radio-tobit, paper's) the branch measures 197,583 and ends ~0.9 ms after the timeout, inside
+# the period (docs/mcu.md F.3): the point is kept, since moving it earlier makes more echoes late
 AHEAD_CLOCKS = 160_000
 XTAL_POLLS = 4000      # bounded wait for the crystal's XTLVLD at the 2 MHz reset clock (~20 ms)
 
@@ -132,9 +136,6 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
     if not isinstance(f, AdaptiveKalmanFilter) or not f._fast:
         raise UsageError(f"filter {filter_name!r} of scenario {scn.name!r} is not the default AKF hot path "
                          "(range-only layer, M = 3, smoothed detector, qscale): the C does not implement it")
-    if scn.filter.censor:
-        raise UsageError(f"scenario {scn.name!r}: filter.censor = true (the Tobit update of an echo timeout) is "
-                         "not in the 8051 image (no flash for the normal pdf/cdf; docs/akf.md): set it false")
     if scn.guard.trigger == "probabilistic":
         raise UsageError(f"scenario {scn.name!r}: guard.trigger = 'probabilistic' is not in the 8051 image "
                          "(it implements 'threshold' and 'predictive'; docs/alerting.md): choose one of those")
@@ -172,6 +173,7 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
         "WG_S_MAX": _f32(s_max),
         "WG_SLOPE": _f32(slope),
     }
+    d |= _censor_defines(f)
     gc = scn.guard
     d |= {
         "WG_GUARD_ENABLED": str(int(guard_enabled)),
@@ -214,6 +216,21 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
     }
     d |= _board_defines(scn, clock)
     return FirmwareParams(scn.name, filter_name, d)
+
+
+def _censor_defines(f) -> dict[str, str]:
+    """The Tobit update of an echo timeout (filter.censor; kf.KalmanFilter._censored_update, wg_akf.c)."""
+    on = f.censor_reach is not None
+    k, k2 = tobit_constants(f.censor_dropout)
+    return {
+        "WG_CENSOR": str(int(on)),
+        "WG_CENSOR_REACH": _f32(f.censor_reach if on else 0.0),
+        "WG_CENSOR_HALF_TOF": _f32(f.censor_half_tof),
+        "WG_TOBIT_P": _f32(TOBIT_P),
+        **{f"WG_TOBIT_B{i + 1}": _f32(b) for i, b in enumerate(TOBIT_B)},
+        "WG_TOBIT_K": _f32(k),
+        "WG_TOBIT_K2": _f32(k2),
+    }
 
 
 def _board_defines(scn: Scenario, clock: str) -> dict[str, str]:
