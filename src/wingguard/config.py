@@ -257,6 +257,13 @@ class FilterConfig(_Section):
     singer_s_min: PosFloat = 0.3  # akf-singer: Q scale in steady flight (from benchmarks/akf_singer_study.py)
     speed_var: PosFloat = 0.01  # (m/s)^2, assumed variance of the radio-aided speed
     aid_timeout: PosFloat = 0.5  # s, radio data older than this is not used
+    # the leader's acceleration in c (and over the speed's age): its broadcast command as is, or passed
+    # through the wheel lag robot.wheel_tau (firmware/aids.py: LeaderLag; not in the 8051 image yet)
+    leader_accel: Literal["command", "lagged"] = "command"
+    # the radio-aided speed's variance: speed_var alone, or speed_var plus the bearing's share, which grows
+    # with the transverse relative speed (firmware/aids.py: speed_variance; not in the 8051 image yet)
+    speed_var_model: Literal["fixed", "bearing"] = "fixed"
+    input_var: NonNegFloat = 0.0  # (m/s^2)^2, white error of the known input c: adds input_var G G' to Q (radio rows)
     # an echo timeout as the censored measurement "r > reach" (Tobit update, estimation/kf.py); off by
     # default because the 8051 image does not implement it (mcu-image refuses it; docs/akf.md)
     censor: bool = False

@@ -89,6 +89,11 @@ class KalmanFilter:
     censor_dropout : float
         Probability that an echo is missing for another reason (dropout,
         out of the cone) with the leader within reach.
+    input_var : float
+        Variance of the known input's white error, (m/s^2)^2 (used if
+        ``use_input``): c enters through G = [T^2/2, T, 0], so its error adds
+        input_var G G^T to every step's process noise, unscaled by q_scale
+        (0: c taken as exact, the former filter).
     """
 
     name = "kf"
@@ -108,6 +113,7 @@ class KalmanFilter:
         censor_reach: float | None = None,
         censor_half_tof: float = 0.0,
         censor_dropout: float = 0.02,
+        input_var: float = 0.0,
     ) -> None:
         Q = np.asarray(Q, dtype=float)
         if Q.shape != (3, 3):
@@ -118,6 +124,8 @@ class KalmanFilter:
         self.Q = tuple(float(Q[i, j]) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))
         self.R = float(R)
         self.R_u = float(R_u)
+        h, T, v = self.h, self.T, (float(input_var) if use_input else 0.0)
+        self.Q_input = (v * h * h, v * h * T, 0.0, v * T * T, 0.0, 0.0)  # input_var G G', the unscaled floor of Q_k
         self.gate = math.inf if gate_prob is None else gate_threshold(gate_prob)
         self.max_rejects = int(max_rejects)
         self.use_input = use_input
@@ -308,7 +316,7 @@ class KalmanFilter:
     def _scale_q(self) -> tuple[float, ...]:
         """Cache s * Q for the current process-noise scale s."""
         s = self.q_scale
-        self._sQ = tuple(s * q for q in self.Q)
+        self._sQ = tuple(s * q + f for q, f in zip(self.Q, self.Q_input))
         self._sQ_scale = s
         return self._sQ
 

@@ -26,11 +26,12 @@ import math
 
 from ..types import LeaderState
 
-__all__ = ["radio_aids", "radio_range", "refer_to_trigger", "own_motion", "exp_lag"]
+__all__ = ["radio_aids", "radio_range", "refer_to_trigger", "own_motion", "exp_lag", "lag_decay", "LeaderLag", "speed_variance"]
 
 
 def radio_aids(leader: LeaderState | None, age: float, own_heading: float, own_x: float, own_y: float,
-               own_speed: float, own_accel: float, r_hat: float, timeout: float) -> tuple[float, float | None]:
+               own_speed: float, own_accel: float, r_hat: float, timeout: float,
+               lead: tuple[float, float] | None = None, transverse: bool = False):
     """Known relative acceleration c (m/s^2) and measured relative speed (m/s or None).
 
     Parameters
@@ -52,10 +53,26 @@ def radio_aids(leader: LeaderState | None, age: float, own_heading: float, own_x
         Current range estimate, m (for the geometric term).
     timeout : float
         Radio data older than this is not used, s.
+    lead : (float, float) or None
+        The leader's acceleration now (m/s^2) and its speed change since the
+        message's stamp (m/s), from :class:`LeaderLag` (``filter.leader_accel =
+        "lagged"``); None takes its broadcast commanded acceleration for both
+        (held over the age), which its wheels only follow with their lag.
+    transverse : bool
+        Also return the transverse relative speed v_perp (m/s; NaN without
+        fresh radio data), which scales the speed's error from the bearing
+        (:func:`speed_variance`).
+
+    Returns
+    -------
+    (c, zu) or, with ``transverse``, (c, zu, v_perp).
     """
     if leader is None or age > timeout:
-        return -own_accel, None
-    vl = leader.speed + leader.accel_cmd * age
+        return (-own_accel, None, math.nan) if transverse else (-own_accel, None)
+    if lead is None:
+        a_lead, vl = leader.accel_cmd, leader.speed + leader.accel_cmd * age
+    else:
+        a_lead, vl = lead[0], leader.speed + lead[1]
     if vl < 0.0 <= leader.speed:
         vl = 0.0
     h = leader.heading
@@ -67,7 +84,29 @@ def radio_aids(leader: LeaderState | None, age: float, own_heading: float, own_x
     zu = vl * cl - own_speed * cw
     vt = vl * sl - own_speed * sw
     geo = vt * vt / r_hat if r_hat > 1.0 else 0.0
-    return leader.accel_cmd * cl - own_accel * cw + geo, zu
+    c = a_lead * cl - own_accel * cw + geo
+    return (c, zu, vt) if transverse else (c, zu)
+
+
+def speed_variance(base: float, pos_var: float, v_perp: float, r_hat: float) -> float:
+    r"""Variance of the radio-aided relative speed, (m/s)^2: the speed sensors' plus the bearing's share.
+
+    The bearing beta comes from two position fixes (leader and own, variances
+    summing to ``pos_var`` m^2), so its error is about sqrt(pos_var)/r, and
+    zu's derivative with respect to beta is the transverse relative speed
+    v_perp:
+
+    .. math:: R_u = base + pos\_var\,v_\perp^2 / \hat r^2
+
+    On ``paper`` (training seeds 1000-1009, docs/akf.md section 10) a least-squares fit of
+    (zu - u)^2 gave 0.0013 + 0.57 v_perp^2/r^2 against 0.5 from the two 0.5 m fixes: in turns
+    and weaves zu's error grows to 0.1 m/s (|v_perp| > 1 m/s) from 0.036 on the straight,
+    which a single speed_var cannot describe (the heavy tail, kurtosis 6.8; 3.7 once normalized).
+    ``r_hat`` below 1 m or a NaN ``v_perp`` leave only ``base``.
+    """
+    if r_hat > 1.0 and v_perp == v_perp:
+        return base + pos_var * v_perp * v_perp / (r_hat * r_hat)
+    return base
 
 
 def radio_range(leader: LeaderState, age: float, own_x: float, own_y: float) -> float:
@@ -123,3 +162,63 @@ def own_motion(v_read: float, cmd: float, delay: float, tau: float, a_max: float
     e = (v_read - cmd) * exp_lag(delay / tau)
     a = -e / tau
     return cmd + e, (a_max if a > a_max else (-a_max if a < -a_max else a))
+
+
+def lag_decay(dt: float, tau: float) -> float:
+    """e^(-dt/tau) for 0 <= dt, as the firmware computes it: the Pade approximant of e^(-dt/(2 tau)), squared.
+
+    Within 2.1e-3 of e^(-dt/tau) on [0, 4 tau) (relative error below 9e-5 up to dt = tau); 0 from
+    dt >= 4 tau on (the true value is below 0.019 there, and the approximant would turn back up
+    towards 1). Negative dt counts as 0.
+    """
+    if dt <= 0.0:
+        return 1.0
+    if dt >= 4.0 * tau:
+        return 0.0
+    e = exp_lag(-0.5 * dt / tau)
+    return e * e
+
+
+class LeaderLag:
+    r"""The leader's actual acceleration from its broadcast commanded one, through the wheel lag.
+
+    The leader's wheels follow its speed reference with the first-order lag
+    tau (the robots are identical: the wingman's own ``robot.wheel_tau``), so
+    with the commanded acceleration a_c held from a message's stamp t_m on,
+    its acceleration relaxes towards a_c:
+
+    .. math::
+
+        a(t) = a_c + (a(t_m) - a_c) e^{-(t - t_m)/\tau},\qquad
+        v(t) - v(t_m) = a_c (t - t_m) + (a(t_m) - a_c)\,\tau\,(1 - e^{-(t - t_m)/\tau})
+
+    :meth:`observe` carries a(t_m) from one message stamp to the next under
+    the command in effect between them; :meth:`at` evaluates both lines at
+    the cycle's time. The broadcast command itself steps (brake: 0 to -2
+    m/s^2 within a period) while the leader's acceleration lags it by tau, a
+    0.22 m/s^2 rms error of the known input c on ``paper`` (docs/akf.md
+    section 12). A lost frame leaves the last command in effect.
+    """
+
+    __slots__ = ("tau", "t", "a", "cmd")
+
+    def __init__(self, tau: float) -> None:
+        self.tau = float(tau)
+        self.reset()
+
+    def reset(self) -> None:
+        self.t = None  # s, stamp of the newest message
+        self.a = 0.0  # m/s^2, the leader's acceleration at that stamp
+        self.cmd = 0.0  # m/s^2, the commanded acceleration in effect from that stamp
+
+    def observe(self, t_msg: float, accel_cmd: float) -> None:
+        """A new (newer) leader message stamped ``t_msg`` s with commanded acceleration ``accel_cmd``."""
+        if self.t is not None:
+            self.a = self.cmd + (self.a - self.cmd) * lag_decay(t_msg - self.t, self.tau)
+        self.t, self.cmd = t_msg, accel_cmd
+
+    def at(self, age: float) -> tuple[float, float]:
+        """The leader's acceleration (m/s^2) ``age`` s after the newest stamp and its speed change since, m/s."""
+        d = lag_decay(age, self.tau)
+        e = self.a - self.cmd
+        return self.cmd + e * d, self.cmd * age + e * self.tau * (1.0 - d)

@@ -31,7 +31,7 @@ from ..radio.link import WingmanRadio
 from ..radio.payload import PayloadError, encode_payload
 from ..radio.xbee import node_address
 from ..types import LeaderState, Mode
-from .aids import own_motion, radio_aids, radio_range, refer_to_trigger
+from .aids import LeaderLag, own_motion, radio_aids, radio_range, refer_to_trigger, speed_variance
 from .ports import Clock, Motors, Navigation, RadioPort, RangeSensor
 
 __all__ = ["WingmanFirmware", "CycleLog", "InLoopFilterError", "INTENT_CODES"]
@@ -108,6 +108,12 @@ class WingmanFirmware:
         self.robot = scn.robot
         self.motor = scn.motor
         self.aid_timeout = scn.filter.aid_timeout
+        # filter.leader_accel = "lagged": the leader's commanded acceleration through its wheel lag
+        self._lead = LeaderLag(scn.robot.wheel_tau) if scn.filter.leader_accel == "lagged" else None
+        # filter.speed_var_model = "bearing": the speed's variance grows with the transverse relative speed
+        self._bearing = scn.filter.speed_var_model == "bearing"
+        self._speed_var = scn.filter.speed_var
+        self._pos_var = scn.radio.position_noise_std ** 2 + scn.robot.position_noise_std ** 2  # m^2
         # what an echo timeout says: nothing within this range in the cone
         self.reach = 0.5 * speed_of_sound(self.temp) * self.echo_timeout  # m
         self.guard = Guard(scn.guard, enabled=guard_enabled, evade_decel=scn.control.evade_decel,
@@ -174,6 +180,8 @@ class WingmanFirmware:
             # newest first, and never from the future (a corrupted stamp must not hold the link)
             if msg.t <= t + self.T and (self.leader is None or msg.t > self.leader.t):
                 self.leader = msg
+                if self._lead is not None:
+                    self._lead.observe(msg.t, msg.accel_cmd)
             else:
                 self.radio_refused += 1
         leader = self.leader
@@ -199,8 +207,14 @@ class WingmanFirmware:
         # own speed and acceleration referred from the read (after the echo wait) to the trigger t
         v_own, a_own = own_motion(0.5 * (vl + vr), 0.5 * (self.cmd[0] + self.cmd[1]), tof, self.robot.wheel_tau,
                                   self.robot.max_wheel_accel)
-        c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own,
-                           r_prev if r_prev == r_prev else (z or 0.0), self.aid_timeout)
+        r_aid = r_prev if r_prev == r_prev else (z or 0.0)
+        lead = None if (self._lead is None or leader is None) else self._lead.at(age)
+        if self._bearing:
+            c, zu, vt = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout, lead, True)
+            if hasattr(f, "R_u"):
+                f.R_u = speed_variance(self._speed_var, self._pos_var, vt, r_aid)
+        else:
+            c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout, lead)
         lost = f.initialized and (t - self.last_range_t > self.range_timeout + 1e-6
                                   or f.variances[0] > self.var_bound)
         if not lost:

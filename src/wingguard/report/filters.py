@@ -44,8 +44,12 @@ def run_estimator(est, s: Stream, want_cov: bool = True) -> FilterTrace:
     nis = np.full(n, np.nan)
     est.reset()
     z, c, zu = s.z.tolist(), s.c.tolist(), s.zu.tolist()
+    # filter.speed_var_model = "bearing": the firmware sets the speed's variance each step (as the loop does)
+    ru = s.zu_var.tolist() if (s.zu_var is not None and getattr(est, "use_speed", False)) else None
     for k in range(n):
         zk, ck, uk = z[k], c[k], zu[k]
+        if ru is not None and ru[k] == ru[k]:
+            est.R_u = ru[k]
         est.step(None if zk != zk else zk, None if ck != ck else ck, None if uk != uk else uk)
         if not est.initialized:
             continue

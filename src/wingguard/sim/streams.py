@@ -20,7 +20,7 @@ import numpy as np
 from ..acoustics import range_from_echo
 from ..firmware import aids as _aids
 from ..config import Scenario
-from ..firmware.aids import own_motion, radio_aids, refer_to_trigger
+from ..firmware.aids import LeaderLag, own_motion, radio_aids, refer_to_trigger, speed_variance
 from ..radio.link import WingmanRadio
 from .kinematic import StationKeeper
 from .world import World
@@ -46,6 +46,7 @@ class Stream:
     zu: np.ndarray  # m/s, radio-aided relative speed
     maneuver: np.ndarray  # leader maneuver flag (0 = cruise)
     c_imu: np.ndarray | None = None  # m/s^2, c with the wingman's own term from its accelerometer (None: no IMU)
+    zu_var: np.ndarray | None = None  # (m/s)^2, the variance of zu the firmware assumes each step (None: speed_var)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -67,6 +68,10 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
     imu_sd = imu.noise_density / math.sqrt(2.0 * imu.window)  # m/s^2, mean of white noise over the window
     bias = imu.bias_std * rng_imu.standard_normal()
     last = None
+    lag = LeaderLag(tau) if scn.filter.leader_accel == "lagged" else None
+    bearing = scn.filter.speed_var_model == "bearing"
+    pos_var = scn.radio.position_noise_std ** 2 + scn.robot.position_noise_std ** 2  # m^2, the two fixes of the bearing
+    zu_var = np.full(n, math.nan) if bearing else None
     for k in range(n):
         t = k * T
         r, u, a, _ = world.truth()
@@ -74,6 +79,10 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
         z = range_from_echo(echo, temp)
         for msg in radio.feed(world.uart_bytes(t + world.last_echo_time)):
             last = msg
+            if lag is not None:
+                lag.observe(msg.t, msg.accel_cmd)
+        age = t - last.t if last else math.inf
+        lead = lag.at(age) if (lag is not None and last is not None) else None
         vl, vr = world.encoders()
         # c is the acceleration now, under the targets in effect now (the new ones act from here on,
         # over the period the filter propagates next; the truth a is logged before they act)
@@ -82,13 +91,17 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
         cmd = 0.5 * (v_left + v_right)
         px, py = world.position()
         hd = world.heading()
-        c, zu = radio_aids(last, t - last.t if last else math.inf, hd, px, py, v_own, a_own,
-                           z if z is not None else scn.desired_separation, scn.filter.aid_timeout)
+        r_aid = z if z is not None else scn.desired_separation
+        c, zu = radio_aids(last, age, hd, px, py, v_own, a_own, r_aid, scn.filter.aid_timeout,
+                           **({} if lead is None else {"lead": lead}))
+        if bearing:
+            vt = _aids.radio_aids(last, age, hd, px, py, v_own, a_own, r_aid, scn.filter.aid_timeout, lead, True)[2]
+            zu_var[k] = speed_variance(scn.filter.speed_var, pos_var, vt, r_aid)
         # the same c with the own term from the accelerometer (forward specific force on flat ground)
         a_imu = world.wingman.accel()[0] + bias + imu_sd * rng_imu.standard_normal()
         bias += imu.bias_walk * math.sqrt(T) * rng_imu.standard_normal()
-        c_imu[k] = _aids.radio_aids(last, t - last.t if last else math.inf, hd, px, py, v_own, a_imu,
-                                    z if z is not None else scn.desired_separation, scn.filter.aid_timeout)[0]
+        c_imu[k] = _aids.radio_aids(last, age, hd, px, py, v_own, a_imu,
+                                    z if z is not None else scn.desired_separation, scn.filter.aid_timeout, lead)[0]
         if z is not None:
             # every filter shares this z, so it is referred back with the radio speed, not an estimate
             z = refer_to_trigger(z, world.last_echo_time, zu if zu is not None else 0.0)
@@ -101,7 +114,7 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
         world.set_wheel_speeds(v_left, v_right)
         world.advance(T)
     return Stream(scn.name, seed, T, cols["t"], cols["r_true"], cols["u_true"], cols["a_true"],
-                  cols["z"], cols["c"], cols["zu"], cols["maneuver"].astype(int), c_imu)
+                  cols["z"], cols["c"], cols["zu"], cols["maneuver"].astype(int), c_imu, zu_var)
 
 
 def load_stream(path: Path, name: str | None = None, seed: int = -1) -> Stream:

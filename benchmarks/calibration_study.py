@@ -1,0 +1,227 @@
+"""Calibration study (issue 12 item 4): are the in-loop filters' variances right, and what makes them so?
+
+Run (from the repository root, venv active):
+
+    python benchmarks/calibration_study.py [--train 1000-1019] [--score 0-99] [--workers 2]
+                                           [--variants base,lagged,...] [--json out.json]
+
+For every variant (a set of scenario overrides; the filter rows ``akf`` and
+``akf-radio`` as the loop flies them) and every scenario (``paper`` and
+benchmarks/scenarios/val_*.toml), on the open-loop streams of
+:func:`~wingguard.sim.streams.generate_stream`:
+
+- RMSE of r, u, a (mean over runs of each run's RMSE after a 2 s warm-up,
+  as ``wingguard filters``);
+- **ANEES pass**: share of steps whose mean NEES over the runs lies in the
+  95% chi-square band [chi2(0.025, 3m)/m, chi2(0.975, 3m)/m] (m runs):
+  Bar-Shalom's Monte Carlo test, what ``wingguard filters`` prints as
+  "NEES pass". With m = 100 the band is [2.54, 3.50]: the variances must be
+  right to about 15% at every step;
+- **per-run pass**: share of (run, step) pairs whose own NEES lies in the
+  single-run 95% band [chi2(0.025, 3), chi2(0.975, 3)] = [0.216, 9.35]
+  (95% for a consistent filter, but a filter whose variances are all 2x too
+  large still scores 93%);
+- 2 sigma coverage of r-hat; NIS pass of accepted echoes;
+- per-state e^2 / sigma^2 (mean over steps and runs) in steady flight and
+  in maneuvers (leader maneuver + 3 s).
+
+Choose on the training seeds (default 1000-1019), score on the held-out
+seeds (default 0-99, those of ``wingguard filters``). Streams depend on the
+scenario (``filter.leader_accel`` changes c and zu), so each variant's
+scenario generates its own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from wingguard.config import load_scenario
+from wingguard.estimation.registry import make_estimator
+from wingguard.report.filters import coverage2, maneuver_mask, nees, pass_rate, run_estimator, score
+from wingguard.sim.streams import generate_stream
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import cpu_model  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+SCENARIOS = {
+    "paper": "paper",
+    "val_timing": str(HERE / "scenarios" / "val_timing.toml"),
+    "val_noisy": str(HERE / "scenarios" / "val_noisy.toml"),
+    "val_quiet": str(HERE / "scenarios" / "val_quiet.toml"),
+}
+ROWS = ("akf", "akf-radio")
+# variant name -> scenario overrides
+VARIANTS: dict[str, dict] = {
+    "base": {},
+    "lagged": {"filter.leader_accel": "lagged"},
+    "bearing": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013},
+    "bearing-lagged": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013, "filter.leader_accel": "lagged"},
+    "sv0.0032": {"filter.speed_var": 0.0032},
+}
+# --grid ROW: the parameters searched on the training seeds (on top of the variant given by --grid-base)
+GRIDS = {
+    "akf-radio": {"filter.speed_var": (0.0013, 0.002, 0.003), "filter.input_var": (0.0, 0.005, 0.01, 0.02),
+                  "filter.radio_s_min": (0.03, 0.1), "filter.radio_q_max": (5.0, 10.0)},
+    "akf": {"filter.s_min": (0.001, 0.003, 0.01), "filter.s_max": (1.0, 2.0, 4.0), "filter.rise": (10.0, 30.0)},
+}
+WARMUP = 2.0  # s, as wingguard filters
+LO1, HI1 = stats.chi2.ppf(0.025, 3), stats.chi2.ppf(0.975, 3)
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        a, _, b = text.partition("-")
+        lo, hi = int(a), int(b or a)
+    except ValueError:
+        raise SystemExit(f"seed range {text!r}: expected N or N-M") from None
+    if lo < 0 or hi < lo:
+        raise SystemExit(f"seed range {text!r}: expected 0 <= N <= M")
+    return list(range(lo, hi + 1))
+
+
+def _job(args):
+    """One (scenario, variant, seed): per-row scores and per-step arrays."""
+    path, overrides, seed, rows = args
+    scn = load_scenario(path).with_overrides(**overrides)
+    s = generate_stream(scn, seed)
+    man = maneuver_mask(s)
+    k0 = int(round(WARMUP / s.T))
+    truth = np.column_stack([s.r, s.u, s.a])
+    out = {}
+    for row in rows:
+        tr = run_estimator(make_estimator(row, scn), s)
+        sc = score(tr, s)
+        sc["cov2_r"] = coverage2(tr, s)
+        e2 = (truth - tr.x) ** 2
+        var = np.stack([tr.P[:, i, i] for i in range(3)], axis=1)
+        ratio = e2 / var
+        ratio[:k0] = np.nan
+        out[row] = (sc, nees(tr, s), tr.nis, ratio, man)
+    return out
+
+
+def evaluate(path: str, overrides: dict, seeds: list[int], rows=ROWS, workers: int = 1) -> dict[str, dict]:
+    """Score ``rows`` on ``seeds`` of the scenario at ``path`` with ``overrides``."""
+    jobs = [(path, overrides, s, rows) for s in seeds]
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            res = list(pool.map(_job, jobs, chunksize=max(1, len(jobs) // (4 * workers))))
+    else:
+        res = [_job(j) for j in jobs]
+    out = {}
+    for row in rows:
+        scs = [r[row][0] for r in res]
+        ne = np.vstack([r[row][1] for r in res])
+        ni = np.vstack([r[row][2] for r in res])
+        ratio = np.stack([r[row][3] for r in res])  # runs, steps, 3
+        man = np.vstack([r[row][4] for r in res])
+        d = {f"rmse_{k}": float(np.mean([s[f"rmse_{k}"] for s in scs])) for k in "rua"}
+        d["anees_pass"] = pass_rate(ne, 3)
+        d["nis_pass"] = pass_rate(ni, 1)
+        fin = np.isfinite(ne)
+        d["perrun_pass"] = float(np.mean((ne[fin] >= LO1) & (ne[fin] <= HI1)))
+        d["anees"] = float(np.nanmean(ne[:, int(round(WARMUP * 10)):]))
+        d["cov2_r"] = float(np.mean([s["cov2_r"] for s in scs]))
+        for ph, m in (("steady", ~man), ("man", man)):
+            d[f"ratio_{ph}"] = [float(np.nanmean(ratio[..., j][m])) for j in range(3)]
+        out[row] = d
+    return out
+
+
+def fmt(row: str, d: dict) -> str:
+    rs, rm = d["ratio_steady"], d["ratio_man"]
+    return (f"  {row:10s} r {d['rmse_r']:.3f} u {d['rmse_u']:.3f} a {d['rmse_a']:.3f} | ANEES pass "
+            f"{100 * d['anees_pass']:5.1f}% per-run {100 * d['perrun_pass']:5.1f}% mean {d['anees']:.2f} | "
+            f"NIS {100 * d['nis_pass']:3.0f}% cov2 {100 * d['cov2_r']:5.1f}% | e2/s2 steady "
+            f"{rs[0]:.2f}/{rs[1]:.2f}/{rs[2]:.2f} man {rm[0]:.2f}/{rm[1]:.2f}/{rm[2]:.2f}")
+
+
+def grid(args) -> int:
+    """Every GRIDS[row] setting on the training seeds; ranked by ANEES pass among those within 5% RMSE."""
+    import itertools
+
+    if args.grid_base not in VARIANTS:
+        print(f"--grid-base: unknown {args.grid_base!r}; expected one of {', '.join(VARIANTS)}", file=sys.stderr)
+        return 2
+    row, seeds = args.grid, _seeds(args.train)
+    print(f"machine: {cpu_model()}; python {sys.version.split()[0]}; grid {row} on {args.grid_base}, seeds {args.train}")
+    ref = evaluate("paper", {}, seeds, (row,), args.workers)[row]
+    print("reference (base):")
+    print(fmt(row, ref), flush=True)
+    keys = list(GRIDS[row])
+    out = []
+    for vals in itertools.product(*(GRIDS[row][k] for k in keys)):
+        ov = VARIANTS[args.grid_base] | dict(zip(keys, vals))
+        d = evaluate("paper", ov, seeds, (row,), args.workers)[row]
+        worst = max(d[f"rmse_{k}"] / ref[f"rmse_{k}"] for k in "rua")
+        out.append((ov, d, worst))
+        print(" ".join(f"{k.split('.')[-1]}={v:g}" for k, v in zip(keys, vals)), f"worst RMSE ratio {worst:.3f}")
+        print(fmt(row, d), flush=True)
+    ok = [o for o in out if o[2] <= 1.05 and o[1]["cov2_r"] >= 0.93]
+    print(f"\n{len(ok)} of {len(out)} settings within 5% RMSE and >= 93% coverage; best by ANEES pass:")
+    for ov, d, worst in sorted(ok, key=lambda o: -o[1]["anees_pass"])[:5]:
+        print(" ", {k: ov[k] for k in keys}, f"worst RMSE ratio {worst:.3f}")
+        print(fmt(row, d))
+    if args.json:
+        Path(args.json).write_text(json.dumps([{"overrides": ov, "result": d, "worst_rmse_ratio": w} for ov, d, w in out], indent=1))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--train", default="1000-1019", help="training seeds N-M (default 1000-1019)")
+    ap.add_argument("--score", default="0-99", help="held-out scoring seeds N-M (default 0-99); 'none' to skip")
+    ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated variant names")
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated scenario names")
+    ap.add_argument("--rows", default=",".join(ROWS))
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--grid", choices=sorted(GRIDS), help="grid search this row's GRIDS on the training seeds of paper")
+    ap.add_argument("--grid-base", default="base", help="variant the grid starts from (default base)")
+    args = ap.parse_args(argv)
+    if args.grid:
+        return grid(args)
+    names = args.variants.split(",")
+    bad = [n for n in names if n not in VARIANTS]
+    if bad:
+        print(f"--variants: unknown {', '.join(bad)}; expected some of {', '.join(VARIANTS)}", file=sys.stderr)
+        return 2
+    scens = args.scenarios.split(",")
+    bad = [n for n in scens if n not in SCENARIOS]
+    if bad:
+        print(f"--scenarios: unknown {', '.join(bad)}; expected some of {', '.join(SCENARIOS)}", file=sys.stderr)
+        return 2
+    rows = tuple(args.rows.split(","))
+    print(f"machine: {cpu_model()}; python {sys.version.split()[0]}")
+    doc = {}
+    for phase, text in (("train", args.train), ("score", args.score)):
+        if text == "none":
+            continue
+        seeds = _seeds(text)
+        for scen in scens if phase == "score" else ["paper"]:
+            for v in names:
+                t0 = time.time()
+                res = evaluate(SCENARIOS[scen], VARIANTS[v], seeds, rows, args.workers)
+                print(f"[{phase} seeds {text}] {scen} / {v} ({time.time() - t0:.0f} s)", flush=True)
+                for row in rows:
+                    print(fmt(row, res[row]), flush=True)
+                doc.setdefault(phase, {}).setdefault(scen, {})[v] = res
+    if args.json:
+        Path(args.json).write_text(json.dumps(doc, indent=1))
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

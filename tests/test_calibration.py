@@ -1,0 +1,94 @@
+"""Issue 12 item 4: the leader-lag input, the bearing share of the speed variance, the input-noise floor of Q."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from wingguard import load_scenario
+from wingguard.estimation.kf import KalmanFilter
+from wingguard.estimation.models import q_white_jerk
+from wingguard.firmware.aids import LeaderLag, lag_decay, radio_aids, speed_variance
+from wingguard.types import LeaderState
+
+
+@pytest.mark.parametrize("dt", [0.0, 0.01, 0.05, 0.1, 0.15, 0.3, 0.5, 0.59])
+def test_lag_decay_against_exp(dt):
+    tau = 0.15
+    assert lag_decay(dt, tau) == pytest.approx(math.exp(-dt / tau), abs=2.2e-3)
+    if dt <= tau:
+        assert lag_decay(dt, tau) == pytest.approx(math.exp(-dt / tau), rel=1e-4)
+
+
+def test_lag_decay_cut_off_and_negative():
+    assert lag_decay(0.6, 0.15) == 0.0  # 4 tau: the approximant would turn back up
+    assert lag_decay(100.0, 0.15) == 0.0
+    assert lag_decay(-0.02, 0.15) == 1.0
+
+
+def test_leader_lag_matches_the_first_order_lag_by_hand():
+    """A command stepping 0 -> -2 m/s^2 at t = 0, held: a(t) = -2 (1 - e^{-t/tau}),
+    v(t) - v(0) = -2 (t - tau (1 - e^{-t/tau})) (closed form of v' = a, a' = (a_c - a)/tau)."""
+    tau = 0.15
+    lag = LeaderLag(tau)
+    lag.observe(0.0, -2.0)
+    for k in range(1, 5):  # messages every 0.1 s, same command
+        t = 0.1 * k
+        lag.observe(t, -2.0)
+        a_exact = -2.0 * (1.0 - math.exp(-t / tau))
+        assert lag.a == pytest.approx(a_exact, abs=2e-3)
+    # between messages: 0.04 s after the stamp at 0.4 s
+    a_now, dv = lag.at(0.04)
+    t0, t1 = 0.4, 0.44
+    assert a_now == pytest.approx(-2.0 * (1.0 - math.exp(-t1 / tau)), abs=2e-3)
+    v = lambda t: -2.0 * (t - tau * (1.0 - math.exp(-t / tau)))
+    assert dv == pytest.approx(v(t1) - v(t0), abs=2e-4)
+
+
+def test_radio_aids_lead_replaces_the_command():
+    msg = LeaderState(t=0.0, x=15.0, y=0.0, heading=0.0, speed=2.0, accel_cmd=-2.0, maneuver=1, seq=0)
+    c0, zu0 = radio_aids(msg, 0.1, 0.0, 0.0, 0.0, 2.0, 0.0, 15.0, 0.5)
+    assert c0 == pytest.approx(-2.0) and zu0 == pytest.approx(2.0 - 0.2 - 2.0)
+    c1, zu1, vt = radio_aids(msg, 0.1, 0.0, 0.0, 0.0, 2.0, 0.0, 15.0, 0.5, (-0.5, -0.03), True)
+    assert c1 == pytest.approx(-0.5) and zu1 == pytest.approx(-0.03) and vt == pytest.approx(0.0, abs=1e-12)
+
+
+def test_speed_variance_by_hand():
+    # 0.5 m fixes on both: pos_var 0.5 m^2; 1.2 m/s across the line of sight at 15 m
+    assert speed_variance(0.0013, 0.5, 1.2, 15.0) == pytest.approx(0.0013 + 0.5 * 1.44 / 225.0)
+    assert speed_variance(0.0013, 0.5, math.nan, 15.0) == 0.0013
+    assert speed_variance(0.0013, 0.5, 1.2, 0.5) == 0.0013
+
+
+def test_input_var_adds_g_gt_to_the_prediction():
+    """P- = Phi P Phi' + s Q + input_var G G', written out with numpy."""
+    T, var, s = 0.1, 0.02, 0.3
+    Q = q_white_jerk(0.5, T)
+    kf = KalmanFilter(T, Q, 1.0, use_input=True, use_speed=True, input_var=var)
+    kf.step(15.0, 0.1, -0.2)
+    kf.q_scale = s
+    P0 = kf.covariance()
+    kf.predict(0.1)
+    Phi = np.array([[1, T, T * T / 2], [0, 1, T], [0, 0, 1]])
+    G = np.array([[T * T / 2], [T], [0.0]])
+    want = Phi @ P0 @ Phi.T + s * Q + var * (G @ G.T)
+    np.testing.assert_allclose(kf.covariance(), want, rtol=1e-12, atol=1e-15)
+    # and none without the input
+    kf2 = KalmanFilter(T, Q, 1.0, input_var=var)
+    assert kf2.Q_input == (0.0,) * 6
+
+
+def test_defaults_keep_the_stream():
+    """The new keys at their defaults generate the stream they did (no lag, fixed speed variance)."""
+    from wingguard.sim.streams import generate_stream
+
+    scn = load_scenario("paper").with_overrides(duration=5.0)
+    a = generate_stream(scn, 3)
+    b = generate_stream(scn.with_overrides(**{"filter.leader_accel": "command", "filter.speed_var_model": "fixed"}), 3)
+    assert a.zu_var is None
+    np.testing.assert_array_equal(a.c, b.c)
+    lagged = generate_stream(scn.with_overrides(**{"filter.leader_accel": "lagged",
+                                                   "filter.speed_var_model": "bearing"}), 3)
+    assert lagged.zu_var is not None and np.all(lagged.zu_var[np.isfinite(lagged.zu)] >= scn.filter.speed_var)
