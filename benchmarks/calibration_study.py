@@ -47,6 +47,7 @@ from scipy import stats
 from wingguard.config import load_scenario
 from wingguard.estimation.registry import make_estimator
 from wingguard.report.filters import coverage2, maneuver_mask, nees, pass_rate, run_estimator, score
+from wingguard.firmware.aids import LeaderLag
 from wingguard.sim.streams import generate_stream
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -67,6 +68,9 @@ VARIANTS: dict[str, dict] = {
     "bearing": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013},
     "bearing-lagged": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013, "filter.leader_accel": "lagged"},
     "sv0.0032": {"filter.speed_var": 0.0032},
+    # the best of the grid's first pass (training seeds 1000-1039) by ANEES pass with r coverage >= 90%
+    "bearing-tuned": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.003, "filter.leader_accel": "lagged",
+                      "filter.radio_s_min": 0.01, "filter.radio_q_max": 10.0},
 }
 # --grid ROW: the parameters searched on the training seeds (on top of the variant given by --grid-base)
 GRIDS = {
@@ -146,6 +150,78 @@ def fmt(row: str, d: dict) -> str:
             f"{rs[0]:.2f}/{rs[1]:.2f}/{rs[2]:.2f} man {rm[0]:.2f}/{rm[1]:.2f}/{rm[2]:.2f}")
 
 
+def diagnose(seeds: list[int]) -> None:
+    """Where c's and zu's errors come from (reads the plant's truth: benchmark side only).
+
+    The stream generator's loop, with the truth decomposed along the line of sight:
+    the leader's tangential acceleration (against the lagged command), its normal
+    acceleration v_L omega_L sin(theta_L - beta) that c does not hold, and the
+    wingman's own terms; and zu's error against the transverse relative speed.
+    """
+    from wingguard.firmware.aids import own_motion, radio_aids
+    from wingguard.radio.link import WingmanRadio
+    from wingguard.sim.kinematic import StationKeeper
+    from wingguard.sim.world import World
+
+    scn = load_scenario("paper")
+    T, tau, amax = scn.period, scn.robot.wheel_tau, scn.robot.max_wheel_accel
+    rows, acs = [], []
+    for seed in seeds:
+        world, keeper, radio = World(scn, seed), StationKeeper(scn), WingmanRadio()
+        cmd = 0.5 * (world.wingman.cmd_l + world.wingman.cmd_r)
+        last, lag, err = None, LeaderLag(tau), []
+        for k in range(int(round(scn.duration / T))):
+            t = k * T
+            r, u, a, _ = world.truth()
+            L, W = world.leader, world.wingman
+            aLt, aWt = L.accel()[0], W.accel()[0]
+            world.ping()
+            for msg in radio.feed(world.uart_bytes(t + world.last_echo_time)):
+                last = msg
+                lag.observe(msg.t, msg.accel_cmd)
+            vl, vr = world.encoders()
+            v_own, a_own = own_motion(0.5 * (vl + vr), cmd, 0.0, tau, amax)
+            v_l, v_r = keeper.command(world)
+            cmd = 0.5 * (v_l + v_r)
+            px, py = world.position()
+            hd = world.heading()
+            if last is not None and t - last.t <= scn.filter.aid_timeout:
+                age = t - last.t
+                c, _ = radio_aids(last, age, hd, px, py, v_own, a_own, r, scn.filter.aid_timeout)
+                _, zu = radio_aids(last, age, hd, px, py, v_own, a_own, r, scn.filter.aid_timeout, lag.at(age))
+                beta = math.atan2(L.y - W.y, L.x - W.x)
+                vt = L.v * math.sin(L.theta - beta) - W.v * math.sin(W.theta - beta)
+                rows.append((a - c, aLt * math.cos(L.theta - beta), -L.v * L.omega * math.sin(L.theta - beta),
+                             last.accel_cmd * math.cos(last.heading - beta), lag.at(age)[0] * math.cos(last.heading - beta),
+                             a_own * math.cos(hd - beta) - aWt * math.cos(W.theta - beta),
+                             zu - u, vt, r, world.autopilot.maneuver != 0))
+                err.append(zu - u)
+            else:
+                err.append(0.0)
+            world.set_wheel_speeds(v_l, v_r)
+            world.advance(T)
+        e = np.asarray(err) - np.mean(err)
+        acs.append([np.mean(e[: len(e) - j] * e[j:]) for j in range(11)])
+    A = np.array(rows, dtype=float)
+    rms = lambda x: float(np.sqrt(np.mean(np.square(x))))
+    man = A[:, 9] > 0
+    print(f"diagnosis on paper seeds {seeds[0]}-{seeds[-1]} ({len(A)} steps with fresh radio data), rms m/s^2:")
+    for name, m in (("steady", ~man), ("maneuvering", man)):
+        B = A[m]
+        print(f"  {name:11s} a - c {rms(B[:, 0]):.3f} | leader tangential: command {rms(B[:, 3] - B[:, 1]):.3f}, "
+              f"lagged {rms(B[:, 4] - B[:, 1]):.3f} | leader normal (not in c) {rms(B[:, 2]):.3f} | "
+              f"own {rms(B[:, 5]):.3f}")
+    e, vt, r = A[:, 6], A[:, 7], A[:, 8]
+    X = np.column_stack([np.ones_like(e), vt * vt / (r * r)])
+    coef = np.linalg.lstsq(X, e * e, rcond=None)[0]
+    z = e / np.sqrt(np.maximum(X @ coef, 1e-9))
+    print(f"  zu - u (lagged): rms {rms(e):.4f} m/s; |v_perp| < 0.1: {rms(e[abs(vt) < 0.1]):.4f}, "
+          f"> 1 m/s: {rms(e[abs(vt) > 1.0]):.4f}; fit (zu - u)^2 = {coef[0]:.4f} + {coef[1]:.3f} v_perp^2/r^2; "
+          f"kurtosis {np.mean(e ** 4) / np.mean(e ** 2) ** 2:.1f}, normalized by the fit {np.mean(z ** 4) / np.mean(z ** 2) ** 2:.1f}")
+    ac = np.mean(acs, axis=0)
+    print("  zu - u autocorrelation, lags 0..10 periods:", " ".join(f"{v:.2f}" for v in ac / ac[0]))
+
+
 def grid(args) -> int:
     """Every GRIDS[row] setting on the training seeds; ranked by ANEES pass among those within 5% RMSE."""
     import itertools
@@ -189,7 +265,11 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--grid", choices=sorted(GRIDS), help="grid search this row's GRIDS on the training seeds of paper")
     ap.add_argument("--grid-base", default="base", help="variant the grid starts from (default base)")
+    ap.add_argument("--diagnose", action="store_true", help="decompose c's and zu's errors on the training seeds")
     args = ap.parse_args(argv)
+    if args.diagnose:
+        diagnose(_seeds(args.train))
+        return 0
     if args.grid:
         return grid(args)
     names = args.variants.split(",")
