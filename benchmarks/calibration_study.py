@@ -68,14 +68,16 @@ VARIANTS: dict[str, dict] = {
     "bearing": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013},
     "bearing-lagged": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013, "filter.leader_accel": "lagged"},
     "sv0.0032": {"filter.speed_var": 0.0032},
+    "turn": {"filter.leader_accel": "lagged-turn"},
+    "bearing-turn": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013, "filter.leader_accel": "lagged-turn"},
     # the best of the grid's first pass (training seeds 1000-1039) by ANEES pass with r coverage >= 90%
     "bearing-tuned": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.003, "filter.leader_accel": "lagged",
                       "filter.radio_s_min": 0.01, "filter.radio_q_max": 10.0},
 }
 # --grid ROW: the parameters searched on the training seeds (on top of the variant given by --grid-base)
 GRIDS = {
-    "akf-radio": {"filter.speed_var": (0.0013, 0.002, 0.003), "filter.input_var": (0.0, 0.005, 0.01, 0.02),
-                  "filter.radio_s_min": (0.03, 0.1), "filter.radio_q_max": (5.0, 10.0)},
+    "akf-radio": {"filter.radio_s_min": (0.01, 0.03, 0.1), "filter.radio_q_max": (5.0, 10.0, 20.0),
+                  "filter.input_var": (0.0, 0.01)},
     "akf": {"filter.s_min": (0.001, 0.003, 0.01), "filter.s_max": (1.0, 2.0, 4.0), "filter.rise": (10.0, 30.0)},
 }
 WARMUP = 2.0  # s, as wingguard filters
@@ -169,7 +171,7 @@ def diagnose(seeds: list[int]) -> None:
     for seed in seeds:
         world, keeper, radio = World(scn, seed), StationKeeper(scn), WingmanRadio()
         cmd = 0.5 * (world.wingman.cmd_l + world.wingman.cmd_r)
-        last, lag, err = None, LeaderLag(tau), []
+        last, lag, err = None, LeaderLag(tau, turn=True), []
         for k in range(int(round(scn.duration / T))):
             t = k * T
             r, u, a, _ = world.truth()
@@ -178,7 +180,7 @@ def diagnose(seeds: list[int]) -> None:
             world.ping()
             for msg in radio.feed(world.uart_bytes(t + world.last_echo_time)):
                 last = msg
-                lag.observe(msg.t, msg.accel_cmd)
+                lag.observe(msg.t, msg.accel_cmd, msg.heading)
             vl, vr = world.encoders()
             v_own, a_own = own_motion(0.5 * (vl + vr), cmd, 0.0, tau, amax)
             v_l, v_r = keeper.command(world)

@@ -40,7 +40,8 @@ def test_leader_lag_matches_the_first_order_lag_by_hand():
         a_exact = -2.0 * (1.0 - math.exp(-t / tau))
         assert lag.a == pytest.approx(a_exact, abs=2e-3)
     # between messages: 0.04 s after the stamp at 0.4 s
-    a_now, dv = lag.at(0.04)
+    a_now, dv, w = lag.at(0.04)
+    assert w == 0.0  # no turn tracking asked for
     t0, t1 = 0.4, 0.44
     assert a_now == pytest.approx(-2.0 * (1.0 - math.exp(-t1 / tau)), abs=2e-3)
     v = lambda t: -2.0 * (t - tau * (1.0 - math.exp(-t / tau)))
@@ -51,7 +52,7 @@ def test_radio_aids_lead_replaces_the_command():
     msg = LeaderState(t=0.0, x=15.0, y=0.0, heading=0.0, speed=2.0, accel_cmd=-2.0, maneuver=1, seq=0)
     c0, zu0 = radio_aids(msg, 0.1, 0.0, 0.0, 0.0, 2.0, 0.0, 15.0, 0.5)
     assert c0 == pytest.approx(-2.0) and zu0 == pytest.approx(2.0 - 0.2 - 2.0)
-    c1, zu1, vt = radio_aids(msg, 0.1, 0.0, 0.0, 0.0, 2.0, 0.0, 15.0, 0.5, (-0.5, -0.03), True)
+    c1, zu1, vt = radio_aids(msg, 0.1, 0.0, 0.0, 0.0, 2.0, 0.0, 15.0, 0.5, (-0.5, -0.03, 0.0), True)
     assert c1 == pytest.approx(-0.5) and zu1 == pytest.approx(-0.03) and vt == pytest.approx(0.0, abs=1e-12)
 
 
@@ -92,3 +93,28 @@ def test_defaults_keep_the_stream():
     lagged = generate_stream(scn.with_overrides(**{"filter.leader_accel": "lagged",
                                                    "filter.speed_var_model": "bearing"}), 3)
     assert lagged.zu_var is not None and np.all(lagged.zu_var[np.isfinite(lagged.zu)] >= scn.filter.speed_var)
+
+
+def test_leader_lag_yaw_rate_from_headings():
+    lag = LeaderLag(0.15, turn=True)
+    lag.observe(0.0, 0.0, 3.1)
+    lag.observe(0.1, 0.0, 3.1 + 0.04)  # 0.4 rad/s
+    assert lag.at(0.05)[2] == pytest.approx(0.4)
+    lag.observe(0.2, 0.0, 3.1 + 0.08 - 2.0 * math.pi)  # the same turn, heading reported across the +-pi wrap
+    assert lag.at(0.0)[2] == pytest.approx(0.4)
+    lag.observe(1.0, 0.0, 0.0)  # a gap longer than turn_gap: no rate
+    assert lag.at(0.0)[2] == 0.0
+
+
+def test_radio_aids_turn_terms_by_hand():
+    """Leader 15 m ahead on +x, heading 0.3 rad, turning at 0.4 rad/s, 2 m/s; wingman on +x at 2 m/s."""
+    msg = LeaderState(t=0.0, x=15.0, y=0.0, heading=0.3, speed=2.0, accel_cmd=0.0, maneuver=4, seq=0)
+    age = 0.1
+    c, zu, vt = radio_aids(msg, age, 0.0, 0.0, 0.0, 2.0, 0.0, 15.0, 0.5, (0.0, 0.0, 0.4), True)
+    dx, dy = 15.0 + 2.0 * math.cos(0.3) * age, 2.0 * math.sin(0.3) * age
+    beta = math.atan2(dy, dx)
+    h = 0.3 + 0.4 * age
+    vt_hand = 2.0 * math.sin(h - beta) - 2.0 * math.sin(-beta)
+    assert zu == pytest.approx(2.0 * math.cos(h - beta) - 2.0 * math.cos(-beta))
+    assert vt == pytest.approx(vt_hand)
+    assert c == pytest.approx(vt_hand ** 2 / 15.0 - 2.0 * 0.4 * math.sin(h - beta))

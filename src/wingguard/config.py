@@ -258,8 +258,9 @@ class FilterConfig(_Section):
     speed_var: PosFloat = 0.01  # (m/s)^2, assumed variance of the radio-aided speed
     aid_timeout: PosFloat = 0.5  # s, radio data older than this is not used
     # the leader's acceleration in c (and over the speed's age): its broadcast command as is, or passed
-    # through the wheel lag robot.wheel_tau (firmware/aids.py: LeaderLag; not in the 8051 image yet)
-    leader_accel: Literal["command", "lagged"] = "command"
+    # through the wheel lag robot.wheel_tau, "lagged-turn" also with its yaw rate from successive broadcast
+    # headings (heading extrapolated, normal acceleration in c) (firmware/aids.py: LeaderLag; not in the 8051 image)
+    leader_accel: Literal["command", "lagged", "lagged-turn"] = "command"
     # the radio-aided speed's variance: speed_var alone, or speed_var plus the bearing's share, which grows
     # with the transverse relative speed (firmware/aids.py: speed_variance; not in the 8051 image yet)
     speed_var_model: Literal["fixed", "bearing"] = "fixed"

@@ -53,11 +53,14 @@ def radio_aids(leader: LeaderState | None, age: float, own_heading: float, own_x
         Current range estimate, m (for the geometric term).
     timeout : float
         Radio data older than this is not used, s.
-    lead : (float, float) or None
-        The leader's acceleration now (m/s^2) and its speed change since the
-        message's stamp (m/s), from :class:`LeaderLag` (``filter.leader_accel =
-        "lagged"``); None takes its broadcast commanded acceleration for both
-        (held over the age), which its wheels only follow with their lag.
+    lead : (float, float, float) or None
+        The leader's acceleration now (m/s^2), its speed change since the
+        message's stamp (m/s) and its yaw rate (rad/s), from :class:`LeaderLag`
+        (``filter.leader_accel = "lagged"``): its heading is then extrapolated
+        over the age and c gets its normal acceleration's share
+        -v_L omega_L sin(theta_L - beta). None takes its broadcast commanded
+        acceleration for both (held over the age, which its wheels only follow
+        with their lag) and no turn.
     transverse : bool
         Also return the transverse relative speed v_perp (m/s; NaN without
         fresh radio data), which scales the speed's error from the bearing
@@ -69,22 +72,24 @@ def radio_aids(leader: LeaderState | None, age: float, own_heading: float, own_x
     """
     if leader is None or age > timeout:
         return (-own_accel, None, math.nan) if transverse else (-own_accel, None)
+    h = leader.heading
     if lead is None:
-        a_lead, vl = leader.accel_cmd, leader.speed + leader.accel_cmd * age
+        a_lead, vl, w = leader.accel_cmd, leader.speed + leader.accel_cmd * age, 0.0
     else:
-        a_lead, vl = lead[0], leader.speed + lead[1]
+        a_lead, vl, w = lead[0], leader.speed + lead[1], lead[2]
     if vl < 0.0 <= leader.speed:
         vl = 0.0
-    h = leader.heading
     dx = leader.x + leader.speed * math.cos(h) * age - own_x
     dy = leader.y + leader.speed * math.sin(h) * age - own_y
     beta = math.atan2(dy, dx) if dx * dx + dy * dy > 1.0 else own_heading
+    if w != 0.0:
+        h += w * age  # its heading now
     cl, sl = math.cos(h - beta), math.sin(h - beta)
     cw, sw = math.cos(own_heading - beta), math.sin(own_heading - beta)
     zu = vl * cl - own_speed * cw
     vt = vl * sl - own_speed * sw
     geo = vt * vt / r_hat if r_hat > 1.0 else 0.0
-    c = a_lead * cl - own_accel * cw + geo
+    c = a_lead * cl - own_accel * cw + geo - (vl * w * sl if w != 0.0 else 0.0)
     return (c, zu, vt) if transverse else (c, zu)
 
 
@@ -198,27 +203,38 @@ class LeaderLag:
     m/s^2 within a period) while the leader's acceleration lags it by tau, a
     0.22 m/s^2 rms error of the known input c on ``paper`` (docs/akf.md
     section 12). A lost frame leaves the last command in effect.
+
+    With ``turn``, the yaw rate is the change of the broadcast heading
+    between consecutive stamps (at most ``turn_gap`` s apart; else 0).
     """
 
-    __slots__ = ("tau", "t", "a", "cmd")
+    __slots__ = ("tau", "turn", "turn_gap", "t", "a", "cmd", "heading", "w")
 
-    def __init__(self, tau: float) -> None:
+    def __init__(self, tau: float, turn: bool = False, turn_gap: float = 0.5) -> None:
         self.tau = float(tau)
+        self.turn, self.turn_gap = bool(turn), float(turn_gap)
         self.reset()
 
     def reset(self) -> None:
         self.t = None  # s, stamp of the newest message
         self.a = 0.0  # m/s^2, the leader's acceleration at that stamp
         self.cmd = 0.0  # m/s^2, the commanded acceleration in effect from that stamp
+        self.heading = 0.0  # rad, its broadcast heading
+        self.w = 0.0  # rad/s, its yaw rate (turn only)
 
-    def observe(self, t_msg: float, accel_cmd: float) -> None:
+    def observe(self, t_msg: float, accel_cmd: float, heading: float = 0.0) -> None:
         """A new (newer) leader message stamped ``t_msg`` s with commanded acceleration ``accel_cmd``."""
         if self.t is not None:
-            self.a = self.cmd + (self.a - self.cmd) * lag_decay(t_msg - self.t, self.tau)
-        self.t, self.cmd = t_msg, accel_cmd
+            dt = t_msg - self.t
+            self.a = self.cmd + (self.a - self.cmd) * lag_decay(dt, self.tau)
+            if self.turn:
+                dh = (heading - self.heading + math.pi) % (2.0 * math.pi) - math.pi
+                self.w = dh / dt if 0.0 < dt <= self.turn_gap else 0.0
+        self.t, self.cmd, self.heading = t_msg, accel_cmd, heading
 
-    def at(self, age: float) -> tuple[float, float]:
-        """The leader's acceleration (m/s^2) ``age`` s after the newest stamp and its speed change since, m/s."""
+    def at(self, age: float) -> tuple[float, float, float]:
+        """The leader's acceleration (m/s^2) ``age`` s after the newest stamp, its speed change since (m/s)
+        and its yaw rate (rad/s; 0 without ``turn``)."""
         d = lag_decay(age, self.tau)
         e = self.a - self.cmd
-        return self.cmd + e * d, self.cmd * age + e * self.tau * (1.0 - d)
+        return self.cmd + e * d, self.cmd * age + e * self.tau * (1.0 - d), self.w

@@ -109,7 +109,8 @@ class WingmanFirmware:
         self.motor = scn.motor
         self.aid_timeout = scn.filter.aid_timeout
         # filter.leader_accel = "lagged": the leader's commanded acceleration through its wheel lag
-        self._lead = LeaderLag(scn.robot.wheel_tau) if scn.filter.leader_accel == "lagged" else None
+        self._lead = (LeaderLag(scn.robot.wheel_tau, turn=scn.filter.leader_accel == "lagged-turn")
+                      if scn.filter.leader_accel != "command" else None)
         # filter.speed_var_model = "bearing": the speed's variance grows with the transverse relative speed
         self._bearing = scn.filter.speed_var_model == "bearing"
         self._speed_var = scn.filter.speed_var
@@ -181,7 +182,7 @@ class WingmanFirmware:
             if msg.t <= t + self.T and (self.leader is None or msg.t > self.leader.t):
                 self.leader = msg
                 if self._lead is not None:
-                    self._lead.observe(msg.t, msg.accel_cmd)
+                    self._lead.observe(msg.t, msg.accel_cmd, msg.heading)
             else:
                 self.radio_refused += 1
         leader = self.leader

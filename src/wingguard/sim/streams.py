@@ -68,7 +68,7 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
     imu_sd = imu.noise_density / math.sqrt(2.0 * imu.window)  # m/s^2, mean of white noise over the window
     bias = imu.bias_std * rng_imu.standard_normal()
     last = None
-    lag = LeaderLag(tau) if scn.filter.leader_accel == "lagged" else None
+    lag = LeaderLag(tau, turn=scn.filter.leader_accel == "lagged-turn") if scn.filter.leader_accel != "command" else None
     bearing = scn.filter.speed_var_model == "bearing"
     pos_var = scn.radio.position_noise_std ** 2 + scn.robot.position_noise_std ** 2  # m^2, the two fixes of the bearing
     zu_var = np.full(n, math.nan) if bearing else None
@@ -80,7 +80,7 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
         for msg in radio.feed(world.uart_bytes(t + world.last_echo_time)):
             last = msg
             if lag is not None:
-                lag.observe(msg.t, msg.accel_cmd)
+                lag.observe(msg.t, msg.accel_cmd, msg.heading)
         age = t - last.t if last else math.inf
         lead = lag.at(age) if (lag is not None and last is not None) else None
         vl, vr = world.encoders()
