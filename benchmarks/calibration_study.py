@@ -70,6 +70,9 @@ VARIANTS: dict[str, dict] = {
     "sv0.0032": {"filter.speed_var": 0.0032},
     "turn": {"filter.leader_accel": "lagged-turn"},
     "bearing-turn": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013, "filter.leader_accel": "lagged-turn"},
+    "bearing-zoh": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013, "filter.leader_accel": "zoh-turn"},
+    "bearing-zoh-split": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013, "filter.leader_accel": "zoh-turn",
+                          "filter.input_split": True},
     # the best of the grid's first pass (training seeds 1000-1039) by ANEES pass with r coverage >= 90%
     "bearing-tuned": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.003, "filter.leader_accel": "lagged",
                       "filter.radio_s_min": 0.01, "filter.radio_q_max": 10.0},

@@ -260,7 +260,12 @@ class FilterConfig(_Section):
     # the leader's acceleration in c (and over the speed's age): its broadcast command as is, or passed
     # through the wheel lag robot.wheel_tau, "lagged-turn" also with its yaw rate from successive broadcast
     # headings (heading extrapolated, normal acceleration in c) (firmware/aids.py: LeaderLag; not in the 8051 image)
-    leader_accel: Literal["command", "lagged", "lagged-turn"] = "command"
+    # "zoh-turn": the leader's speed reference stepped once per period at its stamps, as its autopilot flies it
+    # (firmware/aids.py: LeaderZOH), with the turn
+    leader_accel: Literal["command", "lagged", "lagged-turn", "zoh-turn"] = "command"
+    # with "zoh-turn": propagate with the leader's mean acceleration over the period, report a-hat with its
+    # acceleration at the trigger (the two differ by the sawtooth of its stepped speed reference)
+    input_split: bool = False
     # the radio-aided speed's variance: speed_var alone, or speed_var plus the bearing's share, which grows
     # with the transverse relative speed (firmware/aids.py: speed_variance; not in the 8051 image yet)
     speed_var_model: Literal["fixed", "bearing"] = "fixed"

@@ -281,7 +281,7 @@ class AdaptiveKalmanFilter(KalmanFilter):
         if self.coupling == "output" and self.layer.ready:
             y = self.layer.output()
             r, u, a = (y[0], self.x[1], self.x[2]) if len(y) == 1 else y
-            return (r, u, a + self.c) if self.use_input else (r, u, a)
+            return (r, u, a + self.c_out) if self.use_input else (r, u, a)
         return super().estimate
 
     def _after_update(self, updated: bool) -> None:

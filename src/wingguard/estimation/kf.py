@@ -143,6 +143,7 @@ class KalmanFilter:
         self.x = [math.nan, 0.0, 0.0]  # r (m), u (m/s), a or residual a (m/s^2)
         self.P = [0.0] * 6  # P00 P01 P02 P11 P12 P22
         self.c = 0.0  # m/s^2, known acceleration input of this step
+        self.c_out = 0.0  # m/s^2, the known acceleration now (= c unless step() is given c_out)
         self.y = math.nan  # m, last range innovation
         self.S = math.nan  # m^2, last innovation variance
         self.nis = math.nan  # last normalized innovation squared
@@ -161,7 +162,7 @@ class KalmanFilter:
     def estimate(self) -> tuple[float, float, float]:
         """(r, u, a) estimate: m, m/s, m/s^2."""
         r, u, a = self.x
-        return (r, u, a + self.c) if self.use_input else (r, u, a)
+        return (r, u, a + self.c_out) if self.use_input else (r, u, a)
 
     @property
     def variances(self) -> tuple[float, float, float]:
@@ -187,7 +188,7 @@ class KalmanFilter:
 
     # -- recursion --------------------------------------------------------
     def step(self, z: float | None, c: float | None = None, zu: float | None = None,
-             timeout: bool | None = None) -> None:
+             timeout: bool | None = None, c_out: float | None = None) -> None:
         """One cycle: predict, then update with whatever arrived.
 
         Parameters
@@ -202,8 +203,13 @@ class KalmanFilter:
         timeout : bool or None
             The echo wait ran to its timeout (used if ``censor_reach`` is
             set); None means: whenever ``z`` is None.
+        c_out : float or None
+            The known acceleration at this instant, added to the residual in
+            :attr:`estimate` when it differs from the ``c`` held over the next
+            period (``filter.input_split``); None: ``c``.
         """
         c = c if (c is not None and self.use_input) else 0.0
+        self.c_out = c_out if (c_out is not None and self.use_input) else c
         if not self.initialized:
             if z is None:
                 return

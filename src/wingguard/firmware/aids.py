@@ -238,3 +238,75 @@ class LeaderLag:
         d = lag_decay(age, self.tau)
         e = self.a - self.cmd
         return self.cmd + e * d, self.cmd * age + e * self.tau * (1.0 - d), self.w
+
+
+class LeaderZOH:
+    r"""The leader's acceleration from its broadcast command, with its speed reference as it is flown.
+
+    The leader's autopilot (like the wingman's executive) runs once per
+    period T at its broadcast stamps: each cycle it raises its wheel speed
+    target by a_c T (a_c the commanded acceleration it broadcasts) and holds
+    it until the next, and its wheels follow with the first-order lag tau.
+    So the target-minus-speed gap e jumps by a_c T at each of its cycles and
+    decays with tau in between; the acceleration e / tau is a sawtooth
+    between about 0.70 a_c (just before a step) and 1.37 a_c (just after)
+    around its period mean a_c (paper: T = 0.1 s, tau = 0.15 s), where
+    :class:`LeaderLag` has the smooth a_c (1 - e^{-t/tau}).
+
+    :meth:`observe` carries e from one stamp to the next (a lost frame's
+    step is taken with the last command); :meth:`at` evaluates it at the
+    cycle's time, a step exactly at that time not yet taken (the plant logs
+    its truth before the leader's cycle acts), and also returns the mean
+    acceleration over the period that follows, the one step in it taken with
+    the last command. With ``turn``, the yaw rate as in :class:`LeaderLag`.
+    """
+
+    __slots__ = ("tau", "T", "turn", "turn_gap", "t", "e", "cmd", "heading", "w")
+    MAX_STEPS = 8  # steps carried over a gap; e has settled to its ramp value by then
+
+    def __init__(self, tau: float, T: float, turn: bool = True, turn_gap: float = 0.5) -> None:
+        self.tau, self.T = float(tau), float(T)
+        self.turn, self.turn_gap = bool(turn), float(turn_gap)
+        self.reset()
+
+    def reset(self) -> None:
+        self.t = None  # s, stamp of the newest message
+        self.e = 0.0  # m/s, target minus speed just after the leader's step at that stamp
+        self.cmd = 0.0  # m/s^2, its commanded acceleration from that stamp on
+        self.heading = 0.0  # rad
+        self.w = 0.0  # rad/s
+
+    def _carry(self, e: float, span: float, cmd: float) -> tuple[float, int]:
+        """e after ``span`` s from a step, with the steps strictly inside (0, span) taken at ``cmd``."""
+        T, tau = self.T, self.tau
+        n = 0
+        while (n + 1) * T < span - 1e-6 and n < self.MAX_STEPS:
+            e = e * lag_decay(T, tau) + cmd * T
+            n += 1
+        return e * lag_decay(span - n * T, tau), n
+
+    def observe(self, t_msg: float, accel_cmd: float, heading: float = 0.0) -> None:
+        """A new (newer) leader message stamped ``t_msg`` s with commanded acceleration ``accel_cmd``."""
+        if self.t is None:
+            self.e = accel_cmd * self.T
+        else:
+            dt = t_msg - self.t
+            e, _ = self._carry(self.e, dt, self.cmd)
+            self.e = e + accel_cmd * self.T  # this stamp's own step
+            if self.turn:
+                dh = (heading - self.heading + math.pi) % (2.0 * math.pi) - math.pi
+                self.w = dh / dt if 0.0 < dt <= self.turn_gap else 0.0
+        self.t, self.cmd, self.heading = t_msg, accel_cmd, heading
+
+    def at(self, age: float) -> tuple[float, float, float, float]:
+        """At ``age`` s after the newest stamp: the leader's acceleration (m/s^2), its speed change since the
+        stamp (m/s), its yaw rate (rad/s) and its mean acceleration over the next period T (m/s^2)."""
+        T, tau, cmd = self.T, self.tau, self.cmd
+        age = age if age > 0.0 else 0.0
+        e_now, n = self._carry(self.e, age, cmd)
+        dv = n * cmd * T - (e_now - self.e)  # v = target - e
+        # the next period [age, age + T]: one step, at (n + 1) T after the stamp (or right now)
+        to_step = (n + 1) * T - age
+        to_step = to_step if to_step > 0.0 else 0.0
+        e_end = (e_now * lag_decay(to_step, tau) + cmd * T) * lag_decay(T - to_step, tau)
+        return e_now / tau, dv, self.w, (cmd * T - (e_end - e_now)) / T

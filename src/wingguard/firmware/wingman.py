@@ -31,7 +31,7 @@ from ..radio.link import WingmanRadio
 from ..radio.payload import PayloadError, encode_payload
 from ..radio.xbee import node_address
 from ..types import LeaderState, Mode
-from .aids import LeaderLag, own_motion, radio_aids, radio_range, refer_to_trigger, speed_variance
+from .aids import LeaderLag, LeaderZOH, own_motion, radio_aids, radio_range, refer_to_trigger, speed_variance
 from .ports import Clock, Motors, Navigation, RadioPort, RangeSensor
 
 __all__ = ["WingmanFirmware", "CycleLog", "InLoopFilterError", "INTENT_CODES"]
@@ -109,8 +109,10 @@ class WingmanFirmware:
         self.motor = scn.motor
         self.aid_timeout = scn.filter.aid_timeout
         # filter.leader_accel = "lagged": the leader's commanded acceleration through its wheel lag
-        self._lead = (LeaderLag(scn.robot.wheel_tau, turn=scn.filter.leader_accel == "lagged-turn")
-                      if scn.filter.leader_accel != "command" else None)
+        mode = scn.filter.leader_accel
+        self._lead = ((LeaderZOH(scn.robot.wheel_tau, scn.period) if mode == "zoh-turn"
+                       else LeaderLag(scn.robot.wheel_tau, turn=mode == "lagged-turn")) if mode != "command" else None)
+        self._split = scn.filter.input_split and mode == "zoh-turn"
         # filter.speed_var_model = "bearing": the speed's variance grows with the transverse relative speed
         self._bearing = scn.filter.speed_var_model == "bearing"
         self._speed_var = scn.filter.speed_var
@@ -210,6 +212,12 @@ class WingmanFirmware:
                                   self.robot.max_wheel_accel)
         r_aid = r_prev if r_prev == r_prev else (z or 0.0)
         lead = None if (self._lead is None or leader is None) else self._lead.at(age)
+        c_out = None
+        if lead is not None and len(lead) == 4:  # LeaderZOH: (a now, dv, w, mean a over the period)
+            lead, lead_mean = lead[:3], (lead[3], lead[1], lead[2])
+            if self._split:
+                c_out = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout, lead)[0]
+                lead = lead_mean
         if self._bearing:
             c, zu, vt = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout, lead, True)
             if hasattr(f, "R_u"):
@@ -248,7 +256,9 @@ class WingmanFirmware:
         # the radio range while recovering, or the first of two while re-acquiring a lost track)
         self.timeouts = self.timeouts + 1 if z is None else 0
         if getattr(f, "censor_reach", None) is not None:  # filter.censor: a timeout is "beyond reach"
-            f.step(z, c, zu, timeout=echo.ticks is None)
+            f.step(z, c, zu, timeout=echo.ticks is None, **({} if c_out is None else {"c_out": c_out}))
+        elif c_out is not None:
+            f.step(z, c, zu, c_out=c_out)
         else:
             f.step(z, c, zu)
         if z is not None and not getattr(f, "rejected", False):

@@ -46,11 +46,16 @@ def run_estimator(est, s: Stream, want_cov: bool = True) -> FilterTrace:
     z, c, zu = s.z.tolist(), s.c.tolist(), s.zu.tolist()
     # filter.speed_var_model = "bearing": the firmware sets the speed's variance each step (as the loop does)
     ru = s.zu_var.tolist() if (s.zu_var is not None and getattr(est, "use_speed", False)) else None
+    co = s.c_out.tolist() if (s.c_out is not None and isinstance(est, KalmanFilter) and est.use_input) else None
     for k in range(n):
         zk, ck, uk = z[k], c[k], zu[k]
         if ru is not None and ru[k] == ru[k]:
             est.R_u = ru[k]
-        est.step(None if zk != zk else zk, None if ck != ck else ck, None if uk != uk else uk)
+        if co is not None:
+            est.step(None if zk != zk else zk, None if ck != ck else ck, None if uk != uk else uk,
+                     c_out=None if co[k] != co[k] else co[k])
+        else:
+            est.step(None if zk != zk else zk, None if ck != ck else ck, None if uk != uk else uk)
         if not est.initialized:
             continue
         x[k] = est.estimate
@@ -184,7 +189,8 @@ def trace_row(name: str, scn: Scenario, s: Stream, tuned_q: float, radio_q: floa
         if s.c_imu is None:
             n = len(s)
             return FilterTrace(np.full((n, 3), np.nan), np.full((n, 3, 3), np.nan), np.full(n, np.nan))
-        return trace_row(name[: -len("-imu")], scn, replace(s, c=s.c_imu), tuned_q, radio_q)
+        c_out = None if s.c_out is None else s.c_out - s.c + s.c_imu  # the same own term in both
+        return trace_row(name[: -len("-imu")], scn, replace(s, c=s.c_imu, c_out=c_out), tuned_q, radio_q)
     if name in ("reference", "reference-range"):
         kf = build_row("kf-radio" if name == "reference" else "kf-tuned", scn, tuned_q, radio_q)
         xs, Ps = rts_smooth(kf, s.z, s.c, s.zu)

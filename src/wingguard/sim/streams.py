@@ -20,7 +20,7 @@ import numpy as np
 from ..acoustics import range_from_echo
 from ..firmware import aids as _aids
 from ..config import Scenario
-from ..firmware.aids import LeaderLag, own_motion, radio_aids, refer_to_trigger, speed_variance
+from ..firmware.aids import LeaderLag, LeaderZOH, own_motion, radio_aids, refer_to_trigger, speed_variance
 from ..radio.link import WingmanRadio
 from .kinematic import StationKeeper
 from .world import World
@@ -47,6 +47,7 @@ class Stream:
     maneuver: np.ndarray  # leader maneuver flag (0 = cruise)
     c_imu: np.ndarray | None = None  # m/s^2, c with the wingman's own term from its accelerometer (None: no IMU)
     zu_var: np.ndarray | None = None  # (m/s)^2, the variance of zu the firmware assumes each step (None: speed_var)
+    c_out: np.ndarray | None = None  # m/s^2, c at the trigger when it differs from the c held over the period (None: c)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -68,7 +69,10 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
     imu_sd = imu.noise_density / math.sqrt(2.0 * imu.window)  # m/s^2, mean of white noise over the window
     bias = imu.bias_std * rng_imu.standard_normal()
     last = None
-    lag = LeaderLag(tau, turn=scn.filter.leader_accel == "lagged-turn") if scn.filter.leader_accel != "command" else None
+    mode = scn.filter.leader_accel
+    lag = (LeaderZOH(tau, T) if mode == "zoh-turn" else LeaderLag(tau, turn=mode == "lagged-turn")) if mode != "command" else None
+    split = scn.filter.input_split and mode == "zoh-turn"
+    c_out = np.full(n, math.nan) if split else None
     bearing = scn.filter.speed_var_model == "bearing"
     pos_var = scn.radio.position_noise_std ** 2 + scn.robot.position_noise_std ** 2  # m^2, the two fixes of the bearing
     zu_var = np.full(n, math.nan) if bearing else None
@@ -83,6 +87,10 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
                 lag.observe(msg.t, msg.accel_cmd, msg.heading)
         age = t - last.t if last else math.inf
         lead = lag.at(age) if (lag is not None and last is not None) else None
+        if lead is not None and len(lead) == 4:  # LeaderZOH: (a now, dv, w, mean a over the period)
+            lead, lead_mean = lead[:3], (lead[3], lead[1], lead[2])
+            if split:
+                lead, lead_now = lead_mean, lead
         vl, vr = world.encoders()
         # c is the acceleration now, under the targets in effect now (the new ones act from here on,
         # over the period the filter propagates next; the truth a is logged before they act)
@@ -94,6 +102,9 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
         r_aid = z if z is not None else scn.desired_separation
         c, zu = radio_aids(last, age, hd, px, py, v_own, a_own, r_aid, scn.filter.aid_timeout,
                            **({} if lead is None else {"lead": lead}))
+        if split:
+            c_out[k] = _aids.radio_aids(last, age, hd, px, py, v_own, a_own, r_aid, scn.filter.aid_timeout,
+                                        lead_now if lead is not None else None)[0]
         if bearing:
             vt = _aids.radio_aids(last, age, hd, px, py, v_own, a_own, r_aid, scn.filter.aid_timeout, lead, True)[2]
             zu_var[k] = speed_variance(scn.filter.speed_var, pos_var, vt, r_aid)
@@ -114,7 +125,7 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
         world.set_wheel_speeds(v_left, v_right)
         world.advance(T)
     return Stream(scn.name, seed, T, cols["t"], cols["r_true"], cols["u_true"], cols["a_true"],
-                  cols["z"], cols["c"], cols["zu"], cols["maneuver"].astype(int), c_imu, zu_var)
+                  cols["z"], cols["c"], cols["zu"], cols["maneuver"].astype(int), c_imu, zu_var, c_out)
 
 
 def load_stream(path: Path, name: str | None = None, seed: int = -1) -> Stream:
