@@ -79,8 +79,8 @@ VARIANTS: dict[str, dict] = {
 }
 # --grid ROW: the parameters searched on the training seeds (on top of the variant given by --grid-base)
 GRIDS = {
-    "akf-radio": {"filter.radio_s_min": (0.01, 0.03, 0.1), "filter.radio_q_max": (5.0, 10.0, 20.0),
-                  "filter.input_var": (0.0, 0.01)},
+    "akf-radio": {"filter.radio_s_min": (0.01, 0.03, 0.1), "filter.radio_q_max": (2.0, 5.0, 10.0),
+                  "filter.speed_var": (0.0013, 0.002)},
     "akf": {"filter.s_min": (0.001, 0.003, 0.01), "filter.s_max": (1.0, 2.0, 4.0), "filter.rise": (10.0, 30.0)},
 }
 WARMUP = 2.0  # s, as wingguard filters

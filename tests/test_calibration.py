@@ -118,3 +118,27 @@ def test_radio_aids_turn_terms_by_hand():
     assert zu == pytest.approx(2.0 * math.cos(h - beta) - 2.0 * math.cos(-beta))
     assert vt == pytest.approx(vt_hand)
     assert c == pytest.approx(vt_hand ** 2 / 15.0 - 2.0 * 0.4 * math.sin(h - beta))
+
+
+@pytest.mark.parametrize("key,value", [("filter.leader_accel", "zoh-turn"), ("filter.speed_var_model", "bearing"),
+                                       ("filter.input_var", 0.01), ("filter.input_split", True)])
+def test_the_8051_image_refuses_the_python_only_keys(key, value):
+    from wingguard.errors import UsageError
+    from wingguard.mcu.params import firmware_params
+
+    scn = load_scenario("paper")
+    firmware_params(scn, "akf-radio")  # the shipped defaults build
+    with pytest.raises(UsageError, match=key):
+        firmware_params(scn.with_overrides(**{key: value}), "akf-radio")
+
+
+def test_split_input_reports_c_out_and_propagates_c():
+    """step(c_out=...) changes only the reported a, not the recursion."""
+    Q = q_white_jerk(0.5, 0.1)
+    a = KalmanFilter(0.1, Q, 1.0, use_input=True, use_speed=True)
+    b = KalmanFilter(0.1, Q, 1.0, use_input=True, use_speed=True)
+    for k, (z, c, zu) in enumerate([(15.0, -0.5, -0.1), (14.9, -1.0, -0.2), (14.8, -1.2, -0.3)]):
+        a.step(z, c, zu)
+        b.step(z, c, zu, c_out=c - 0.3)
+        assert b.x == a.x and b.P == a.P
+        assert b.estimate[2] == pytest.approx(a.estimate[2] - 0.3)

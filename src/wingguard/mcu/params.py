@@ -129,6 +129,14 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
         raise UsageError(f"the 8051 firmware implements the filters {', '.join(FIRMWARE_FILTERS)}, "
                          f"not {filter_name!r}")
     f = make_estimator(filter_name, scn)
+    fc = scn.filter  # the calibration keys of docs/akf.md section 10, Python only so far
+    calib = [f"{k} = {v!r}" for k, v, off in (("filter.leader_accel", fc.leader_accel, "command"),
+                                                ("filter.speed_var_model", fc.speed_var_model, "fixed"),
+                                                ("filter.input_var", fc.input_var, 0.0),
+                                                ("filter.input_split", fc.input_split, False)) if v != off]
+    if calib:
+        raise UsageError(f"scenario {scn.name!r}: {', '.join(calib)} is not in the 8051 image yet "
+                         "(docs/akf.md section 10): set the default")
     if not isinstance(f, AdaptiveKalmanFilter) or not f._fast:
         raise UsageError(f"filter {filter_name!r} of scenario {scn.name!r} is not the default AKF hot path "
                          "(range-only layer, M = 3, smoothed detector, qscale): the C does not implement it")
