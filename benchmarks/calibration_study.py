@@ -73,14 +73,30 @@ VARIANTS: dict[str, dict] = {
     "bearing-zoh": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013, "filter.leader_accel": "zoh-turn"},
     "bearing-zoh-split": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013, "filter.leader_accel": "zoh-turn",
                           "filter.input_split": True},
-    # the best of the grid's first pass (training seeds 1000-1039) by ANEES pass with r coverage >= 90%
+    "split-walk3e-5": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013, "filter.leader_accel": "zoh-turn",
+                       "filter.input_split": True, "filter.range_walk": 3e-5},
+    "split-walk1e-4": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013, "filter.leader_accel": "zoh-turn",
+                       "filter.input_split": True, "filter.range_walk": 1e-4},
+    "walk-a": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0008, "filter.leader_accel": "zoh-turn",
+               "filter.input_split": True, "filter.range_walk": 3e-5, "filter.radio_s_min": 0.01},
+    "walk-b": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0008, "filter.leader_accel": "zoh-turn",
+               "filter.input_split": True, "filter.range_walk": 3e-5, "filter.radio_s_min": 0.01, "filter.radio_q_max": 10.0},
+    "walk-c": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0005, "filter.leader_accel": "zoh-turn",
+               "filter.input_split": True, "filter.range_walk": 5e-5, "filter.radio_s_min": 0.01, "filter.radio_q_max": 10.0},
+    "tobit": {"filter.censor": True},
+    "split-tobit": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013, "filter.leader_accel": "zoh-turn",
+                    "filter.input_split": True, "filter.censor": True},
+    "walk-b-tobit": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0008, "filter.leader_accel": "zoh-turn",
+                     "filter.input_split": True, "filter.range_walk": 3e-5, "filter.radio_s_min": 0.01,
+                     "filter.radio_q_max": 10.0, "filter.censor": True},
+    # an early candidate (training seeds 1000-1039, before the turn and the ZOH model)
     "bearing-tuned": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.003, "filter.leader_accel": "lagged",
                       "filter.radio_s_min": 0.01, "filter.radio_q_max": 10.0},
 }
 # --grid ROW: the parameters searched on the training seeds (on top of the variant given by --grid-base)
 GRIDS = {
-    "akf-radio": {"filter.radio_s_min": (0.01, 0.03, 0.1), "filter.radio_q_max": (2.0, 5.0, 10.0),
-                  "filter.speed_var": (0.0013, 0.002)},
+    "akf-radio": {"filter.range_walk": (0.0, 3e-4, 1e-3), "filter.speed_var": (0.001, 0.0013),
+                  "filter.radio_s_min": (0.01, 0.03)},
     "akf": {"filter.s_min": (0.001, 0.003, 0.01), "filter.s_max": (1.0, 2.0, 4.0), "filter.rise": (10.0, 30.0)},
 }
 WARMUP = 2.0  # s, as wingguard filters

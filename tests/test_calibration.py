@@ -67,14 +67,15 @@ def test_input_var_adds_g_gt_to_the_prediction():
     """P- = Phi P Phi' + s Q + input_var G G', written out with numpy."""
     T, var, s = 0.1, 0.02, 0.3
     Q = q_white_jerk(0.5, T)
-    kf = KalmanFilter(T, Q, 1.0, use_input=True, use_speed=True, input_var=var)
+    walk = 3e-5
+    kf = KalmanFilter(T, Q, 1.0, use_input=True, use_speed=True, input_var=var, range_walk=walk)
     kf.step(15.0, 0.1, -0.2)
     kf.q_scale = s
     P0 = kf.covariance()
     kf.predict(0.1)
     Phi = np.array([[1, T, T * T / 2], [0, 1, T], [0, 0, 1]])
     G = np.array([[T * T / 2], [T], [0.0]])
-    want = Phi @ P0 @ Phi.T + s * Q + var * (G @ G.T)
+    want = Phi @ P0 @ Phi.T + s * Q + var * (G @ G.T) + np.diag([walk, 0.0, 0.0])
     np.testing.assert_allclose(kf.covariance(), want, rtol=1e-12, atol=1e-15)
     # and none without the input
     kf2 = KalmanFilter(T, Q, 1.0, input_var=var)
@@ -121,7 +122,8 @@ def test_radio_aids_turn_terms_by_hand():
 
 
 @pytest.mark.parametrize("key,value", [("filter.leader_accel", "zoh-turn"), ("filter.speed_var_model", "bearing"),
-                                       ("filter.input_var", 0.01), ("filter.input_split", True)])
+                                       ("filter.input_var", 0.01), ("filter.input_split", True),
+                                       ("filter.range_walk", 3e-5)])
 def test_the_8051_image_refuses_the_python_only_keys(key, value):
     from wingguard.errors import UsageError
     from wingguard.mcu.params import firmware_params

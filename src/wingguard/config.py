@@ -270,6 +270,7 @@ class FilterConfig(_Section):
     # with the transverse relative speed (firmware/aids.py: speed_variance; not in the 8051 image yet)
     speed_var_model: Literal["fixed", "bearing"] = "fixed"
     input_var: NonNegFloat = 0.0  # (m/s^2)^2, white error of the known input c: adds input_var G G' to Q (radio rows)
+    range_walk: NonNegFloat = 0.0  # m^2 per step added to Q_rr, unscaled (radio rows): the correlated speed error's cost
     # an echo timeout as the censored measurement "r > reach" (Tobit update, estimation/kf.py); off by
     # default because the 8051 image does not implement it (mcu-image refuses it; docs/akf.md)
     censor: bool = False

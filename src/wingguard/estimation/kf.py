@@ -94,6 +94,10 @@ class KalmanFilter:
         ``use_input``): c enters through G = [T^2/2, T, 0], so its error adds
         input_var G G^T to every step's process noise, unscaled by q_scale
         (0: c taken as exact, the former filter).
+    range_walk : float
+        Variance added to r each step, m^2, unscaled by q_scale (0: none):
+        what integrating a speed measurement whose error is correlated over
+        seconds costs the range, which a white R_u does not say.
     """
 
     name = "kf"
@@ -114,6 +118,7 @@ class KalmanFilter:
         censor_half_tof: float = 0.0,
         censor_dropout: float = 0.02,
         input_var: float = 0.0,
+        range_walk: float = 0.0,
     ) -> None:
         Q = np.asarray(Q, dtype=float)
         if Q.shape != (3, 3):
@@ -125,7 +130,8 @@ class KalmanFilter:
         self.R = float(R)
         self.R_u = float(R_u)
         h, T, v = self.h, self.T, (float(input_var) if use_input else 0.0)
-        self.Q_input = (v * h * h, v * h * T, 0.0, v * T * T, 0.0, 0.0)  # input_var G G', the unscaled floor of Q_k
+        # input_var G G' + range_walk e0 e0': the unscaled floor of Q_k
+        self.Q_input = (v * h * h + float(range_walk), v * h * T, 0.0, v * T * T, 0.0, 0.0)
         self.gate = math.inf if gate_prob is None else gate_threshold(gate_prob)
         self.max_rejects = int(max_rejects)
         self.use_input = use_input

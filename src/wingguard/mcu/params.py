@@ -133,6 +133,7 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
     calib = [f"{k} = {v!r}" for k, v, off in (("filter.leader_accel", fc.leader_accel, "command"),
                                                 ("filter.speed_var_model", fc.speed_var_model, "fixed"),
                                                 ("filter.input_var", fc.input_var, 0.0),
+                                                ("filter.range_walk", fc.range_walk, 0.0),
                                                 ("filter.input_split", fc.input_split, False)) if v != off]
     if calib:
         raise UsageError(f"scenario {scn.name!r}: {', '.join(calib)} is not in the 8051 image yet "
