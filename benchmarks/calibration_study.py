@@ -39,6 +39,7 @@ import math
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -124,7 +125,11 @@ def _job(args):
     truth = np.column_stack([s.r, s.u, s.a])
     out = {}
     for row in rows:
-        tr = run_estimator(make_estimator(row, scn), s)
+        if row.endswith("-imu"):  # the row fed the accelerometer's c (as wingguard filters' <row>-imu)
+            c_out = None if s.c_out is None else s.c_out - s.c + s.c_imu
+            tr = run_estimator(make_estimator(row[: -len("-imu")], scn), replace(s, c=s.c_imu, c_out=c_out))
+        else:
+            tr = run_estimator(make_estimator(row, scn), s)
         sc = score(tr, s)
         sc["cov2_r"] = coverage2(tr, s)
         e2 = (truth - tr.x) ** 2
