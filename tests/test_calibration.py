@@ -144,3 +144,55 @@ def test_split_input_reports_c_out_and_propagates_c():
         b.step(z, c, zu, c_out=c - 0.3)
         assert b.x == a.x and b.P == a.P
         assert b.estimate[2] == pytest.approx(a.estimate[2] - 0.3)
+
+
+def test_radio_aids_turn_against_the_plants_relative_truth():
+    """A leader turning at a steady 0.4 rad/s: c and zu from exact inputs equal the plant's analytic
+    r'' and r' (wingguard.sim.world.relative_truth, from both robots' kinematics)."""
+    from wingguard.plant.robot import DiffDriveRobot
+    from wingguard.sim.world import relative_truth
+
+    cfg = load_scenario("paper").robot
+    w, v = 0.4, 2.0
+    L = DiffDriveRobot(cfg, x=15.0, y=2.0, theta=0.3, speed=v)
+    half = 0.5 * w * cfg.wheel_base
+    L.vl, L.vr = v - half, v + half
+    L.command(v - half, v + half)  # steady: no tangential acceleration
+    W = DiffDriveRobot(cfg, x=0.0, y=0.0, theta=0.05, speed=1.8)
+    r, u, a, _ = relative_truth(L, W)
+    msg = LeaderState(t=0.0, x=L.x, y=L.y, heading=L.theta, speed=v, accel_cmd=0.0, maneuver=4, seq=0)
+    c, zu = radio_aids(msg, 0.0, W.theta, W.x, W.y, 1.8, 0.0, r, 0.5, (0.0, 0.0, w))
+    assert zu == pytest.approx(u, abs=1e-12)
+    assert c == pytest.approx(a, abs=1e-12)
+    c_no_turn, _ = radio_aids(msg, 0.0, W.theta, W.x, W.y, 1.8, 0.0, r, 0.5)
+    assert abs(c_no_turn - a) > 0.05  # without the turn, c misses the leader's normal acceleration
+
+
+def test_leader_zoh_against_a_fine_integration_of_the_lag():
+    """LeaderZOH against a 0.1 ms Euler integration of the leader's wheels: a speed target stepped by
+    a_c T at each stamp, followed with the first-order lag tau. Checked: the acceleration just before
+    the next stamp, 40 ms after a stamp, the speed change since the stamp, and the mean acceleration
+    over the period after a stamp. (The plant integrates the same lag with 4 Euler sub-steps per
+    period, which decays 6% faster per period than e^(-T/tau): its sawtooth bottoms at 0.62 a_c,
+    not 0.70; LeaderZOH keeps the continuous lag.)"""
+    from wingguard.firmware.aids import LeaderZOH
+
+    T, tau, dt = 0.1, 0.15, 1e-4
+    z = LeaderZOH(tau, T, turn=False)
+    cmds = [0.0, 0.0, -2.0, -2.0, -2.0, -2.0, -2.0, -2.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0]
+    v = target = 2.0
+    n, n40 = round(T / dt), round(0.04 / dt)
+    for j, a_c in enumerate(cmds):
+        target += a_c * T
+        z.observe(j * T, a_c)
+        v_start = v
+        for i in range(n):
+            if i == n40:
+                a40, v40 = (target - v) / tau, v
+            v += (target - v) / tau * dt
+        a_end = (target - v) / tau  # just before the next stamp's step
+        a_now, dv, _, a_mean = z.at(0.04)
+        assert a_now == pytest.approx(a40, abs=2e-3)
+        assert dv == pytest.approx(v40 - v_start, abs=2e-4)
+        assert z.at(T)[0] == pytest.approx(a_end, abs=2e-3)
+        assert z.at(0.0)[3] == pytest.approx((v - v_start) / T, abs=3e-3)  # the next step holds a_c: true here
