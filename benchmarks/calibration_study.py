@@ -98,7 +98,7 @@ VARIANTS: dict[str, dict] = {
 GRIDS = {
     "akf-radio": {"filter.range_walk": (0.0, 3e-4, 1e-3), "filter.speed_var": (0.001, 0.0013),
                   "filter.radio_s_min": (0.01, 0.03)},
-    "akf": {"filter.s_min": (0.001, 0.003, 0.01), "filter.s_max": (1.0, 2.0, 4.0), "filter.rise": (10.0, 30.0)},
+    "akf": {"filter.s_min": (0.003, 0.01), "filter.s_max": (1.0, 3.0), "filter.rise": (10.0, 30.0)},
 }
 WARMUP = 2.0  # s, as wingguard filters
 LO1, HI1 = stats.chi2.ppf(0.025, 3), stats.chi2.ppf(0.975, 3)
