@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..acoustics import range_from_echo, speed_of_sound
+from ..acoustics import speed_of_sound
 from ..config import Scenario
 from ..control.autopilot import Autopilot
 from ..control.mixing import mix
@@ -119,6 +119,7 @@ class WingmanFirmware:
         self._pos_var = scn.radio.position_noise_std ** 2 + scn.robot.position_noise_std ** 2  # m^2
         # what an echo timeout says: nothing within this range in the cone
         self.reach = 0.5 * speed_of_sound(self.temp) * self.echo_timeout  # m
+        self._half_c = 0.5 * speed_of_sound(self.temp)  # m/s, half the speed of sound it assumes
         self.guard = Guard(scn.guard, enabled=guard_enabled, evade_decel=scn.control.evade_decel,
                            reach=self.reach, recover=scn.control.recover_closing > 0.0)
         self.autopilot = Autopilot(scn.control, scn.robot, scn.desired_separation, scn.period,
@@ -160,6 +161,11 @@ class WingmanFirmware:
         self._boot_z = None  # m, the previous echo while the filter waits to start
         self._boot_tol = 4.0 * math.sqrt(scn.filter_r) + 0.5  # m, ~2.8 sigma of a difference of two echoes
         self._need_cov = scn.guard.trigger == "probabilistic"  # only that trigger reads the full covariance
+        # read every cycle: plain attributes (the robot's wheel lag, acceleration and speed limits, wheel base)
+        r = scn.robot
+        self._tau, self._a_max, self._wheel_base, self._v_max = r.wheel_tau, r.max_wheel_accel, r.wheel_base, \
+            r.max_wheel_speed
+        self._censor = getattr(self.filter, "censor_reach", None) is not None  # filter.censor: Tobit on timeouts
 
     def _cov(self) -> tuple[float, ...]:
         """The estimate's covariance as P00 P01 P02 P11 P12 P22 (the KF family keeps it so)."""
@@ -171,13 +177,18 @@ class WingmanFirmware:
 
     def cycle(self) -> CycleLog:
         """Run one period of the cyclic executive."""
+        return CycleLog(*self.cycle_values())
+
+    def cycle_values(self) -> tuple:
+        """:meth:`cycle`, answering the :class:`CycleLog`'s fields as a tuple, in its order (no object per cycle)."""
         t = self.t_start + self.k * self.T
         self.k += 1
         # 1. trigger and read the range (blocks for the echo)
         echo = self.sensor.ping()
         tof = echo.echo_time if echo.ticks is not None else self.echo_timeout
         t0 = self.clock.perf()
-        z = range_from_echo(echo, self.temp)
+        # range_from_echo(echo, self.temp): 0.5 c(T) (n dt), with 0.5 c(T) computed once (the same value)
+        z = None if echo.ticks is None else self._half_c * (echo.ticks * echo.tick)
         # 2. radio frames
         for msg in self.radio.feed(self.radio_port.read()):
             # newest first, and never from the future (a corrupted stamp must not hold the link)
@@ -208,22 +219,14 @@ class WingmanFirmware:
         f = self.filter
         r_prev = f.estimate[0] if f.initialized else math.nan
         # own speed and acceleration referred from the read (after the echo wait) to the trigger t
-        v_own, a_own = own_motion(0.5 * (vl + vr), 0.5 * (self.cmd[0] + self.cmd[1]), tof, self.robot.wheel_tau,
-                                  self.robot.max_wheel_accel)
+        cmd_l, cmd_r = self.cmd
+        v_own, a_own = own_motion(0.5 * (vl + vr), 0.5 * (cmd_l + cmd_r), tof, self._tau, self._a_max)
         r_aid = r_prev if r_prev == r_prev else (z or 0.0)
-        lead = None if (self._lead is None or leader is None) else self._lead.at(age)
-        c_out = None
-        if lead is not None and len(lead) == 4:  # LeaderZOH: (a now, dv, w, mean a over the period)
-            lead, lead_mean = lead[:3], (lead[3], lead[1], lead[2])
-            if self._split:
-                c_out = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout, lead)[0]
-                lead = lead_mean
-        if self._bearing:
-            c, zu, vt = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout, lead, True)
-            if hasattr(f, "R_u"):
-                f.R_u = speed_variance(self._speed_var, self._pos_var, vt, r_aid)
+        if self._lead is None and not self._bearing:  # the shipped aids
+            c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout)
+            c_out = None
         else:
-            c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout, lead)
+            c, zu, c_out = self._calibrated_aids(leader, age, heading, x, y, v_own, a_own, r_aid)
         lost = f.initialized and (t - self.last_range_t > self.range_timeout + 1e-6
                                   or f.variances[0] > self.var_bound)
         if not lost:
@@ -255,7 +258,7 @@ class WingmanFirmware:
         # pings in a row that gave the filter nothing: timed out, or an echo refused above (disagreeing with
         # the radio range while recovering, or the first of two while re-acquiring a lost track)
         self.timeouts = self.timeouts + 1 if z is None else 0
-        if getattr(f, "censor_reach", None) is not None:  # filter.censor: a timeout is "beyond reach"
+        if self._censor:  # filter.censor: a timeout is "beyond reach"
             f.step(z, c, zu, timeout=echo.ticks is None, **({} if c_out is None else {"c_out": c_out}))
         elif c_out is not None:
             f.step(z, c, zu, c_out=c_out)
@@ -277,7 +280,7 @@ class WingmanFirmware:
         # 5. wheel speed targets
         v, w = ap.command(mode, event is not None, r, u, leader, age, x, y, heading, radio_r,
                           math.nan if zu is None else zu)
-        v_l, v_r, d_l, d_r = mix(v, w, self.robot.wheel_base, self.robot.max_wheel_speed, self.motor)
+        v_l, v_r, d_l, d_r = mix(v, w, self._wheel_base, self._v_max, self.motor)
         # 6. motor duty
         self.motors.set_duty(d_l, d_r)
         self.cmd = (v_l, v_r)
@@ -287,8 +290,26 @@ class WingmanFirmware:
         if tof + compute > self.T:
             self.deadline_overruns += 1
         nan = math.nan
-        return CycleLog(t, nan if z is None else z, c, nan if zu is None else zu, r, u, a, var_r, var_u, var_a,
-                        int(mode), v, w, d_l, d_r, age, tof, compute, event)
+        return (t, nan if z is None else z, c, nan if zu is None else zu, r, u, a, var_r, var_u, var_a,
+                int(mode), v, w, d_l, d_r, age, tof, compute, event)
+
+    def _calibrated_aids(self, leader, age, heading, x, y, v_own, a_own, r_aid):
+        """radio_aids with the calibration keys (filter.leader_accel, input_split, speed_var_model): (c, zu, c_out)."""
+        f = self.filter
+        lead = None if (self._lead is None or leader is None) else self._lead.at(age)
+        c_out = None
+        if lead is not None and len(lead) == 4:  # LeaderZOH: (a now, dv, w, mean a over the period)
+            lead, lead_mean = lead[:3], (lead[3], lead[1], lead[2])
+            if self._split:
+                c_out = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout, lead)[0]
+                lead = lead_mean
+        if self._bearing:
+            c, zu, vt = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout, lead, True)
+            if hasattr(f, "R_u"):
+                f.R_u = speed_variance(self._speed_var, self._pos_var, vt, r_aid)
+        else:
+            c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout, lead)
+        return c, zu, c_out
 
     def take_delay(self) -> float:
         """s the executive stretches the cycle just run (re-phasing), once; 0 when none."""

@@ -139,6 +139,7 @@ class RunRecord:
     outcome: str = "complete"  # complete | interrupted | the backend's BackendStopped outcome
     message: str = ""
     chain: list = field(default_factory=list)  # per wingman i = 1..N: AgentRecord (data above = wingman 1's)
+    branches: tuple = ()  # noise restarts (agent, cycle, seed) of multilevel splitting; () for a seed's own run
 
 
 @dataclass
@@ -239,9 +240,7 @@ class SensedPorts:
     def position(self) -> tuple[float, float]:
         return self._pos
 
-    @staticmethod
-    def perf() -> float:  # Clock: the host's, for the compute-time column only
-        return time.perf_counter()
+    perf = staticmethod(time.perf_counter)  # Clock: the host's, for the compute-time column only
 
 
 class InProcessBackend:
@@ -282,7 +281,8 @@ class InProcessBackend:
 
 
 def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
-             guard_enabled: bool = True, duration: float | None = None, progress=None) -> RunRecord:
+             guard_enabled: bool = True, duration: float | None = None, progress=None,
+             branches: tuple = ()) -> RunRecord:
     """Run one scenario in closed loop with the firmware behind ``backend``.
 
     Parameters
@@ -302,6 +302,11 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
         Override the scenario duration (short mode), s.
     progress : callable, optional
         Called with the cycle index every 100 cycles.
+    branches : sequence of (agent, cycle, seed)
+        Branch points of multilevel splitting: right after wingman ``agent``
+        finishes its firmware cycle ``cycle``, the world's noise restarts
+        from ``seed`` (:meth:`World.reseed`); several at the same point: the
+        last one counts. Empty (the default): the run is the seed's.
 
     Returns
     -------
@@ -392,6 +397,8 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
                 if act.event is not None:
                     events[i - 1].append(act.event)
                 done[i - 1] = kk + 1
+                if branch_at and (i, kk) in branch_at:
+                    world.reseed(branch_at[(i, kk)])
                 if kk + 1 < n:  # its next cycle: one period after this one started, or later if it asked
                     at(k_ping, o_ping + T + act.delay_next, (PING, i, None))
             if k == n:
@@ -405,10 +412,12 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
             if progress is not None and k % 100 == 0:
                 progress(k)
 
+    branch_at = {(int(a), int(c)): int(b) for a, c, b in branches}  # the last of several at one point counts
     k, queue = 0, []
     try:
         if N == 1 and PAIR_FAST_PATH:  # the pair: the same events without the heap (:func:`_run_pair`)
-            _run_pair(world, backends[0], n, T, phases[0], cols[0], events[0], done, progress)
+            _run_pair(world, backends[0], n, T, phases[0], cols[0], events[0], done, progress,
+                      {c: b for (a, c), b in branch_at.items() if a == 1})
         else:
             chain_loop()
     except BackendStopped as exc:
@@ -434,11 +443,11 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
         first.stats["radio_collisions"] = world.channel.collisions
     return RunRecord(scn, seed, first.filter_name, guard_enabled, first.data, first.events, first.stats,
                      complete=outcome == "complete", backend=backends[0].name, outcome=outcome, message=message,
-                     chain=chain if N > 1 else [])
+                     chain=chain if N > 1 else [], branches=tuple(tuple(int(x) for x in b) for b in branches))
 
 
 def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict, events: list, done: list,
-              progress) -> None:
+              progress, branch_at: dict | None = None) -> None:
     """:func:`run_loop`'s event loop for one wingman, without the heap.
 
     One wingman has one pending event at a time (its ping, then the end of its
@@ -455,12 +464,14 @@ def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict,
     inproc = type(backend) is InProcessBackend
     if inproc:
         fw, ports = backend.fw, backend.ports
-        load, fw_cycle, take_delay = ports.load_values, fw.cycle, fw.take_delay
+        load, fw_cycle, take_delay = ports.load_values, fw.cycle_values, fw.take_delay
     rows: list = []  # in process: tuples in _TRUTH_KEYS + _LOG_KEYS order; else dicts
     autopilot, L, W = world.autopilot, world.leader, world.wingman
     advance, truth, ping, uart, enc, head, pos = (world.advance, world.truth, world.ping, world.uart_bytes,
                                                   world.encoders, world.heading, world.position)
     set_duty = world.set_duty
+    branch_at = branch_at or {}
+    k_branch = min(branch_at, default=-1)  # the next cycle after which the noise restarts (-1: none)
     # the pending event: (period, offset s into it, kind, state)
     p_k, p_o, p_kind, p_st = 0, phase, PING, None
     while p_o >= T:
@@ -494,15 +505,13 @@ def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict,
                 kk, t_ping, echo, tof, row, k_ping, o_ping = p_st
                 if inproc:
                     load(echo, uart(world.t, 1), enc(1), head(1), pos(1))
-                    log = fw_cycle()
+                    log = fw_cycle()  # CycleLog's fields: t .. echo_time (as _LOG_KEYS), compute, event
                     d_l, d_r = ports.duty
                     set_duty(d_l, d_r, 1)
                     for payload in ports.sent:
                         world.broadcast(1, payload)
-                    rows.append(row + (log.t, log.z, log.c, log.zu, log.r_hat, log.u_hat, log.a_hat, log.var_r,
-                                       log.var_u, log.var_a, log.mode, log.v_cmd, log.omega_cmd, log.duty_left,
-                                       log.duty_right, log.radio_age, log.echo_time, log.compute * 1e6))
-                    event, delay = log.event, take_delay()
+                    rows.append(row + log[:17] + (log[17] * 1e6,))
+                    event, delay = log[18], take_delay()
                 else:
                     s = Sensed(kk, t_ping, echo, tof, uart(world.t, 1), enc(1), head(1), pos(1))
                     act = backend.cycle(s)
@@ -515,6 +524,9 @@ def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict,
                 if event is not None:
                     events.append(event)
                 done[0] = kk + 1
+                if kk == k_branch:
+                    world.reseed(branch_at[kk])
+                    k_branch = min((c for c in branch_at if c > kk), default=-1)
                 if kk + 1 < n:  # its next cycle: one period after this one started, or later if it asked
                     p_k, p_o, p_kind = k_ping, o_ping + T + delay, PING
                     while p_o >= T:
