@@ -87,6 +87,8 @@ VARIANTS: dict[str, dict] = {
     "tobit": {"filter.censor": True},
     "split-tobit": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0013, "filter.leader_accel": "zoh-turn",
                     "filter.input_split": True, "filter.censor": True},
+    "split-tobit-sv001": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.001, "filter.leader_accel": "zoh-turn",
+                          "filter.input_split": True, "filter.censor": True},
     "walk-b-tobit": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0008, "filter.leader_accel": "zoh-turn",
                      "filter.input_split": True, "filter.range_walk": 3e-5, "filter.radio_s_min": 0.01,
                      "filter.radio_q_max": 10.0, "filter.censor": True},
@@ -96,8 +98,8 @@ VARIANTS: dict[str, dict] = {
 }
 # --grid ROW: the parameters searched on the training seeds (on top of the variant given by --grid-base)
 GRIDS = {
-    "akf-radio": {"filter.range_walk": (0.0, 3e-4, 1e-3), "filter.speed_var": (0.001, 0.0013),
-                  "filter.radio_s_min": (0.01, 0.03)},
+    "akf-radio": {"filter.speed_var": (0.0008, 0.001, 0.0013), "filter.radio_s_min": (0.01, 0.03),
+                  "filter.radio_q_max": (5.0, 10.0)},
     "akf": {"filter.s_min": (0.003, 0.01), "filter.s_max": (1.0, 3.0), "filter.rise": (10.0, 30.0)},
 }
 WARMUP = 2.0  # s, as wingguard filters
