@@ -257,6 +257,20 @@ class FilterConfig(_Section):
     singer_s_min: PosFloat = 0.3  # akf-singer: Q scale in steady flight (from benchmarks/akf_singer_study.py)
     speed_var: PosFloat = 0.01  # (m/s)^2, assumed variance of the radio-aided speed
     aid_timeout: PosFloat = 0.5  # s, radio data older than this is not used
+    # the leader's acceleration in c (and over the speed's age): its broadcast command as is, or passed
+    # through the wheel lag robot.wheel_tau, "lagged-turn" also with its yaw rate from successive broadcast
+    # headings (heading extrapolated, normal acceleration in c) (firmware/aids.py: LeaderLag; not in the 8051 image)
+    # "zoh-turn": the leader's speed reference stepped once per period at its stamps, as its autopilot flies it
+    # (firmware/aids.py: LeaderZOH), with the turn
+    leader_accel: Literal["command", "lagged", "lagged-turn", "zoh-turn"] = "command"
+    # with "zoh-turn": propagate with the leader's mean acceleration over the period, report a-hat with its
+    # acceleration at the trigger (the two differ by the sawtooth of its stepped speed reference)
+    input_split: bool = False
+    # the radio-aided speed's variance: speed_var alone, or speed_var plus the bearing's share, which grows
+    # with the transverse relative speed (firmware/aids.py: speed_variance; not in the 8051 image yet)
+    speed_var_model: Literal["fixed", "bearing"] = "fixed"
+    input_var: NonNegFloat = 0.0  # (m/s^2)^2, white error of the known input c: adds input_var G G' to Q (radio rows)
+    range_walk: NonNegFloat = 0.0  # m^2 per step added to Q_rr, unscaled (radio rows): the correlated speed error's cost
     # an echo timeout as the censored measurement "r > reach" (Tobit update, estimation/kf.py, and the
     # 8051's wg_akf.c); off unless a scenario sets it (paper does: docs/akf.md section 9)
     censor: bool = False

@@ -285,12 +285,12 @@ class AdaptiveKalmanFilter(KalmanFilter):
         if self._output and self.layer.ready:
             y = self.layer.output()
             r, u, a = (y[0], self.x[1], self.x[2]) if len(y) == 1 else y
-            return (r, u, a + self.c) if self.use_input else (r, u, a)
+            return (r, u, a + self.c_out) if self.use_input else (r, u, a)
         r, u, a = self.x  # KalmanFilter.estimate
-        return (r, u, a + self.c) if self.use_input else (r, u, a)
+        return (r, u, a + self.c_out) if self.use_input else (r, u, a)
 
     def step(self, z: float | None, c: float | None = None, zu: float | None = None,
-             timeout: bool | None = None) -> None:
+             timeout: bool | None = None, c_out: float | None = None) -> None:
         """:meth:`KalmanFilter.step`; in the fast configuration with the layer's history full, fused.
 
         The fused step is KalmanFilter.predict, the range update, _speed_update
@@ -299,9 +299,10 @@ class AdaptiveKalmanFilter(KalmanFilter):
         general path bit for bit).
         """
         if not (self._fused and self._st is not None):  # _st is set only once the filter runs
-            KalmanFilter.step(self, z, c, zu, timeout)
+            KalmanFilter.step(self, z, c, zu, timeout, c_out)
             return
         c = c if (c is not None and self.use_input) else 0.0
+        self.c_out = c_out if (c_out is not None and self.use_input) else c
         # predict(self.c): x = Phi x + G c ; P = lambda Phi P Phi' + s Q
         T, h, cp = self.T, self.h, self.c
         x0, x1, x2 = self.x

@@ -141,6 +141,15 @@ class KalmanFilter:
     censor_dropout : float
         Probability that an echo is missing for another reason (dropout,
         out of the cone) with the leader within reach.
+    input_var : float
+        Variance of the known input's white error, (m/s^2)^2 (used if
+        ``use_input``): c enters through G = [T^2/2, T, 0], so its error adds
+        input_var G G^T to every step's process noise, unscaled by q_scale
+        (0: c taken as exact, the former filter).
+    range_walk : float
+        Variance added to r each step, m^2, unscaled by q_scale (0: none):
+        what integrating a speed measurement whose error is correlated over
+        seconds costs the range, which a white R_u does not say.
     """
 
     name = "kf"
@@ -160,6 +169,8 @@ class KalmanFilter:
         censor_reach: float | None = None,
         censor_half_tof: float = 0.0,
         censor_dropout: float = 0.02,
+        input_var: float = 0.0,
+        range_walk: float = 0.0,
     ) -> None:
         Q = np.asarray(Q, dtype=float)
         if Q.shape != (3, 3):
@@ -170,6 +181,9 @@ class KalmanFilter:
         self.Q = tuple(float(Q[i, j]) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))
         self.R = float(R)
         self.R_u = float(R_u)
+        h, T, v = self.h, self.T, (float(input_var) if use_input else 0.0)
+        # input_var G G' + range_walk e0 e0': the unscaled floor of Q_k
+        self.Q_input = (v * h * h + float(range_walk), v * h * T, 0.0, v * T * T, 0.0, 0.0)
         self.gate = math.inf if gate_prob is None else gate_threshold(gate_prob)
         self.max_rejects = int(max_rejects)
         self.use_input = use_input
@@ -188,6 +202,7 @@ class KalmanFilter:
         self.x = [math.nan, 0.0, 0.0]  # r (m), u (m/s), a or residual a (m/s^2)
         self.P = [0.0] * 6  # P00 P01 P02 P11 P12 P22
         self.c = 0.0  # m/s^2, known acceleration input of this step
+        self.c_out = 0.0  # m/s^2, the known acceleration now (= c unless step() is given c_out)
         self.y = math.nan  # m, last range innovation
         self.S = math.nan  # m^2, last innovation variance
         self.nis = math.nan  # last normalized innovation squared
@@ -206,7 +221,7 @@ class KalmanFilter:
     def estimate(self) -> tuple[float, float, float]:
         """(r, u, a) estimate: m, m/s, m/s^2."""
         r, u, a = self.x
-        return (r, u, a + self.c) if self.use_input else (r, u, a)
+        return (r, u, a + self.c_out) if self.use_input else (r, u, a)
 
     @property
     def variances(self) -> tuple[float, float, float]:
@@ -232,7 +247,7 @@ class KalmanFilter:
 
     # -- recursion --------------------------------------------------------
     def step(self, z: float | None, c: float | None = None, zu: float | None = None,
-             timeout: bool | None = None) -> None:
+             timeout: bool | None = None, c_out: float | None = None) -> None:
         """One cycle: predict, then update with whatever arrived.
 
         Parameters
@@ -247,8 +262,13 @@ class KalmanFilter:
         timeout : bool or None
             The echo wait ran to its timeout (used if ``censor_reach`` is
             set); None means: whenever ``z`` is None.
+        c_out : float or None
+            The known acceleration at this instant, added to the residual in
+            :attr:`estimate` when it differs from the ``c`` held over the next
+            period (``filter.input_split``); None: ``c``.
         """
         c = c if (c is not None and self.use_input) else 0.0
+        self.c_out = c_out if (c_out is not None and self.use_input) else c
         if not self.initialized:
             if z is None:
                 return
@@ -359,7 +379,7 @@ class KalmanFilter:
     def _scale_q(self) -> tuple[float, ...]:
         """Cache s * Q for the current process-noise scale s."""
         s = self.q_scale
-        self._sQ = tuple(s * q for q in self.Q)
+        self._sQ = tuple(s * q + f for q, f in zip(self.Q, self.Q_input))
         self._sQ_scale = s
         return self._sQ
 

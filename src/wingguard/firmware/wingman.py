@@ -31,7 +31,7 @@ from ..radio.link import WingmanRadio
 from ..radio.payload import PayloadError, encode_payload
 from ..radio.xbee import node_address
 from ..types import LeaderState, Mode
-from .aids import own_motion, radio_aids, radio_range, refer_to_trigger
+from .aids import LeaderLag, LeaderZOH, own_motion, radio_aids, radio_range, refer_to_trigger, speed_variance
 from .ports import Clock, Motors, Navigation, RadioPort, RangeSensor
 
 __all__ = ["WingmanFirmware", "CycleLog", "InLoopFilterError", "INTENT_CODES"]
@@ -108,6 +108,15 @@ class WingmanFirmware:
         self.robot = scn.robot
         self.motor = scn.motor
         self.aid_timeout = scn.filter.aid_timeout
+        # filter.leader_accel = "lagged": the leader's commanded acceleration through its wheel lag
+        mode = scn.filter.leader_accel
+        self._lead = ((LeaderZOH(scn.robot.wheel_tau, scn.period) if mode == "zoh-turn"
+                       else LeaderLag(scn.robot.wheel_tau, turn=mode == "lagged-turn")) if mode != "command" else None)
+        self._split = scn.filter.input_split and mode == "zoh-turn"
+        # filter.speed_var_model = "bearing": the speed's variance grows with the transverse relative speed
+        self._bearing = scn.filter.speed_var_model == "bearing"
+        self._speed_var = scn.filter.speed_var
+        self._pos_var = scn.radio.position_noise_std ** 2 + scn.robot.position_noise_std ** 2  # m^2
         # what an echo timeout says: nothing within this range in the cone
         self.reach = 0.5 * speed_of_sound(self.temp) * self.echo_timeout  # m
         self._half_c = 0.5 * speed_of_sound(self.temp)  # m/s, half the speed of sound it assumes
@@ -185,6 +194,8 @@ class WingmanFirmware:
             # newest first, and never from the future (a corrupted stamp must not hold the link)
             if msg.t <= t + self.T and (self.leader is None or msg.t > self.leader.t):
                 self.leader = msg
+                if self._lead is not None:
+                    self._lead.observe(msg.t, msg.accel_cmd, msg.heading)
             else:
                 self.radio_refused += 1
         leader = self.leader
@@ -210,8 +221,12 @@ class WingmanFirmware:
         # own speed and acceleration referred from the read (after the echo wait) to the trigger t
         cmd_l, cmd_r = self.cmd
         v_own, a_own = own_motion(0.5 * (vl + vr), 0.5 * (cmd_l + cmd_r), tof, self._tau, self._a_max)
-        c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own,
-                           r_prev if r_prev == r_prev else (z or 0.0), self.aid_timeout)
+        r_aid = r_prev if r_prev == r_prev else (z or 0.0)
+        if self._lead is None and not self._bearing:  # the shipped aids
+            c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout)
+            c_out = None
+        else:
+            c, zu, c_out = self._calibrated_aids(leader, age, heading, x, y, v_own, a_own, r_aid)
         lost = f.initialized and (t - self.last_range_t > self.range_timeout + 1e-6
                                   or f.variances[0] > self.var_bound)
         if not lost:
@@ -244,7 +259,10 @@ class WingmanFirmware:
         # the radio range while recovering, or the first of two while re-acquiring a lost track)
         self.timeouts = self.timeouts + 1 if z is None else 0
         if self._censor:  # filter.censor: a timeout is "beyond reach"
-            f.step(z, c, zu, timeout=echo.ticks is None and not lost)  # none on a lost track: r-hat is coasting
+            f.step(z, c, zu, timeout=echo.ticks is None and not lost,  # none on a lost track: r-hat is coasting
+                   **({} if c_out is None else {"c_out": c_out}))
+        elif c_out is not None:
+            f.step(z, c, zu, c_out=c_out)
         else:
             f.step(z, c, zu)
         if z is not None and not getattr(f, "rejected", False):
@@ -275,6 +293,24 @@ class WingmanFirmware:
         nan = math.nan
         return (t, nan if z is None else z, c, nan if zu is None else zu, r, u, a, var_r, var_u, var_a,
                 int(mode), v, w, d_l, d_r, age, tof, compute, event)
+
+    def _calibrated_aids(self, leader, age, heading, x, y, v_own, a_own, r_aid):
+        """radio_aids with the calibration keys (filter.leader_accel, input_split, speed_var_model): (c, zu, c_out)."""
+        f = self.filter
+        lead = None if (self._lead is None or leader is None) else self._lead.at(age)
+        c_out = None
+        if lead is not None and len(lead) == 4:  # LeaderZOH: (a now, dv, w, mean a over the period)
+            lead, lead_mean = lead[:3], (lead[3], lead[1], lead[2])
+            if self._split:
+                c_out = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout, lead)[0]
+                lead = lead_mean
+        if self._bearing:
+            c, zu, vt = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout, lead, True)
+            if hasattr(f, "R_u"):
+                f.R_u = speed_variance(self._speed_var, self._pos_var, vt, r_aid)
+        else:
+            c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout, lead)
+        return c, zu, c_out
 
     def take_delay(self) -> float:
         """s the executive stretches the cycle just run (re-phasing), once; 0 when none."""
