@@ -158,42 +158,6 @@ def test_inlined_hot_path_equals_general_path_bit_for_bit():
         assert fast.layer.w == slow.layer.w and fast.layer.Pw == slow.layer.Pw
 
 
-@pytest.mark.parametrize("radio", [False, True])
-def test_fused_step_equals_the_step_it_fuses_bit_for_bit(radio):
-    """The fused step (one frame for predict, the range and speed updates and the layer) against the unfused
-    KalmanFilter.step with the inlined layer, and against the general layer: gated ranges and speeds, gaps."""
-    from wingguard.estimation.models import q_white_jerk
-
-    rng = np.random.default_rng(11)
-    n = 4000
-    zs = 15 + np.cumsum(rng.normal(0, 0.2, n)) * 0.1 + rng.normal(0, 1, n)
-    zs[rng.random(n) < 0.1] = np.nan
-    zs[rng.random(n) < 0.01] = 2.0  # range outliers
-    cs = rng.normal(0, 0.5, n)
-    zus = rng.normal(0, 0.1, n)
-    zus[rng.random(n) < 0.2] = np.nan
-    zus[rng.random(n) < 0.01] = 9.0  # speed outliers
-    zs[2000:2008], zus[3000:3008] = 2.0, 9.0  # runs of them: the gate lets the sixth through (max_rejects)
-    kw = dict(coupling="qscale", layer_states=1, use_input=True, use_speed=True, R_u=0.01) if radio else \
-        dict(coupling="qscale", layer_states=1)
-    Q = q_white_jerk(0.5, T) if radio else q_paper()
-    fused, unfused, general = (AdaptiveKalmanFilter(T, Q, 1.0, **kw) for _ in range(3))
-    assert fused._fused
-    unfused._fused = False
-    general._fast = False
-    for z, c, zu in zip(zs, cs, zus):
-        zk = None if math.isnan(z) else float(z)
-        zuk = None if math.isnan(zu) else float(zu)
-        for f in (fused, unfused, general):
-            f.step(zk, float(c), zuk)
-        for f in (unfused, general):
-            assert fused.x == f.x and fused.P == f.P and fused.q_scale == f.q_scale and fused.c == f.c
-            assert (fused.rejects, fused.rejects_speed, fused.rejected) == (f.rejects, f.rejects_speed, f.rejected)
-            assert fused.estimate == f.estimate
-        assert fused.layer.w == general.layer.w and fused.layer.Pw == general.layer.Pw
-    assert fused.rejects > 0 and (fused.rejects_speed > 0 or not radio)
-
-
 def test_output_coupling_reports_the_layer_reconstruction():
     # y_k = B_k^T W_{k|k}, with B_k the M estimates before X_{k|k}
     layer = WeightLayer(order=2, xi_min=1.0, forgetting=1.0, p0=1.0, dim=1)

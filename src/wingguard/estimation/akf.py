@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 
-from .kf import KalmanFilter, SingerKF, _joseph
+from .kf import KalmanFilter, SingerKF
 
 __all__ = ["WeightLayer", "AdaptiveKalmanFilter", "COUPLINGS"]
 
@@ -249,9 +249,6 @@ class AdaptiveKalmanFilter(KalmanFilter):
                         self._var_gain, self.s_min, self.s_max, self._slope)
         self.blend = float(blend)
         super().__init__(T, Q, R, **kf)
-        # step() fused (predict, both updates and the layer in one frame) for the fast configuration of this
-        # very class (a subclass may bring its own predict) without the Tobit update; estimate without super()
-        self._fused = self._fast and type(self) is AdaptiveKalmanFilter and self.censor_reach is None
         self._output = coupling == "output"
 
     def reset(self) -> None:
@@ -288,73 +285,6 @@ class AdaptiveKalmanFilter(KalmanFilter):
             return (r, u, a + self.c_out) if self.use_input else (r, u, a)
         r, u, a = self.x  # KalmanFilter.estimate
         return (r, u, a + self.c_out) if self.use_input else (r, u, a)
-
-    def step(self, z: float | None, c: float | None = None, zu: float | None = None,
-             timeout: bool | None = None, c_out: float | None = None) -> None:
-        """:meth:`KalmanFilter.step`; in the fast configuration with the layer's history full, fused.
-
-        The fused step is KalmanFilter.predict, the range update, _speed_update
-        and _after_update_fast written out in one frame: the same operations in
-        the same order on the same values (tests/test_akf.py holds it to the
-        general path bit for bit).
-        """
-        if not (self._fused and self._st is not None):  # _st is set only once the filter runs
-            KalmanFilter.step(self, z, c, zu, timeout, c_out)
-            return
-        c = c if (c is not None and self.use_input) else 0.0
-        self.c_out = c_out if (c_out is not None and self.use_input) else c
-        # predict(self.c): x = Phi x + G c ; P = lambda Phi P Phi' + s Q
-        T, h, cp = self.T, self.h, self.c
-        x0, x1, x2 = self.x
-        x0, x1 = x0 + T * x1 + h * (x2 + cp), x1 + T * (x2 + cp)
-        p00, p01, p02, p11, p12, p22 = self.P
-        a00 = p00 + T * p01 + h * p02
-        a01 = p01 + T * p11 + h * p12
-        a02 = p02 + T * p12 + h * p22
-        a11 = p11 + T * p12
-        a12 = p12 + T * p22
-        q = self._sQ if self._sQ_scale == self.q_scale else self._scale_q()
-        lam = self.fading
-        if lam == 1.0:
-            P = [a00 + T * a01 + h * a02 + q[0], a01 + T * a02 + q[1], a02 + q[2],
-                 a11 + T * a12 + q[3], a12 + q[4], p22 + q[5]]
-        else:
-            P = [lam * (a00 + T * a01 + h * a02) + q[0], lam * (a01 + T * a02) + q[1], lam * a02 + q[2],
-                 lam * (a11 + T * a12) + q[3], lam * a12 + q[4], lam * p22 + q[5]]
-        self.c = c
-        if z is not None:
-            # range update: y = z - H x ; S = H P H' + R
-            p00, p01, p02 = P[0], P[1], P[2]
-            y = z - x0
-            S = p00 + self.R
-            nis = y * y / S
-            self.y, self.S, self.nis = y, S, nis
-            if nis > self.gate and self._consecutive < self.max_rejects:
-                self._consecutive += 1  # gated out as an outlier
-                self.rejects += 1
-                self.rejected = True
-            else:
-                self._consecutive = 0
-                self.rejected = False
-                k0, k1, k2 = p00 / S, p01 / S, p02 / S
-                x0, x1, x2 = x0 + k0 * y, x1 + k1 * y, x2 + k2 * y
-                P = _joseph(P, p00, p01, p02, S, k0, k1, k2)
-        if zu is not None and self.use_speed:
-            # _speed_update(zu, R_u): H = e_1
-            c0, c1, c2 = P[1], P[3], P[4]
-            S = c1 + self.R_u
-            y = zu - x1
-            if y * y / S > self.gate and self._consecutive_u < self.max_rejects:
-                self._consecutive_u += 1
-                self.rejects_speed += 1
-            else:
-                self._consecutive_u = 0
-                k0, k1, k2 = c0 / S, c1 / S, c2 / S
-                x0, x1, x2 = x0 + k0 * y, x1 + k1 * y, x2 + k2 * y
-                P = _joseph(P, c0, c1, c2, S, k0, k1, k2)
-        self.x = [x0, x1, x2]
-        self.P = P
-        self._after_update_fast()
 
     def _after_update(self, updated: bool) -> None:
         if self._st is not None:
