@@ -89,13 +89,18 @@ def _with_filter(scn, name: str | None):
     return scn.with_overrides(**{"filter.name": name})
 
 
+def _check_estimator_args(args, flag: str) -> None:
+    """What --importance and --splitting refuse alike: a sweep (their space is [search]) and several filters."""
+    if args.sweep:
+        raise UsageError(f"--sweep cannot be combined with {flag} (the space is the scenario's [search])")
+    if args.filters and "," in args.filters:
+        raise UsageError(f"--filters {args.filters}: {flag} takes one filter")
+
+
 def _cmd_importance(args, scn) -> int:
     from .search.importance import importance_campaign
 
-    if args.sweep:
-        raise UsageError("--sweep cannot be combined with --importance (the space is the scenario's [search])")
-    if args.filters and "," in args.filters:
-        raise UsageError(f"--filters {args.filters}: --importance takes one filter")
+    _check_estimator_args(args, "--importance")
     if args.runs < 2:
         raise UsageError(f"--runs must be at least 2 with --importance, got {args.runs}")
     if args.ce_runs < 10:
@@ -124,10 +129,7 @@ def _cmd_importance(args, scn) -> int:
 def _cmd_splitting(args, scn) -> int:
     from .search.splitting import splitting_campaign
 
-    if args.sweep:
-        raise UsageError("--sweep cannot be combined with --splitting (the space is the scenario's [search])")
-    if args.filters and "," in args.filters:
-        raise UsageError(f"--filters {args.filters}: --splitting takes one filter")
+    _check_estimator_args(args, "--splitting")
     if args.runs < 10:
         raise UsageError(f"--runs must be at least 10 with --splitting (runs kept per replicate), got {args.runs}")
     if args.replicates < 2:
