@@ -156,6 +156,21 @@ def test_track_settles_before_the_rule_arms():
     assert ev is not None and ev.reason.startswith("r_hat <= r_safe 10 m (track settling)")
 
 
+def test_track_settles_on_echoes_not_on_the_clock():
+    """A track whose echoes stop after its first one (masked by cross-talk, or lost) still rests on that echo
+    and the start-up prior: the rule arms only after track_settle (1 s) of cycles that took an echo."""
+    big = (2.0, 0.0, 0.0, 0.01, 0.0, 4.0)  # the prior alarms once armed (test above)
+    g = Guard(CFG, evade_decel=3.5)
+    assert g.update(0.2, 14.0, 0.0, 0.0, 2.0, 0.0, 0.1, big, 2.0) is None  # first estimate, on an echo
+    for k in range(3, 23):  # 2 s of cycles without an echo: range_age grows from 0.1 s
+        t = round(0.1 * k, 1)
+        assert g.update(t, 14.0, 0.0, 0.0, 2.0, round(t - 0.2, 1), 0.1, big, 2.0) is None, t
+    for k in range(23, 32):  # echoes again: 9 cycles with one are 0.9 s of settling, not yet 1 s
+        assert g.update(round(0.1 * k, 1), 14.0, 0.0, 0.0, 2.0, 0.0, 0.1, big, 2.0) is None, k
+    ev = g.update(3.2, 14.0, 0.0, 0.0, 2.0, 0.0, 0.1, big, 2.0)  # the 10th: armed, and the prior alarms
+    assert ev is not None and ev.reason.startswith("P(r < r_safe)")
+
+
 def test_without_covariance_or_rate_it_is_the_threshold_rule():
     g = Guard(CFG)  # no braking authority given: the threshold rule, even with a covariance
     g.update(0.0, 20.0, 0.0, 0.0, 0.01, 0.0, 0.0, SMALL, 2.0)

@@ -119,3 +119,41 @@ def test_bad_chain_sizes_are_refused(tmp_path, capsys):
     assert main(["hil", "paper", "--wingmen", "2", "--duration", "1"]) == 2
     err = capsys.readouterr().err
     assert "--wingmen 2" in err and "Traceback" not in err
+
+
+def test_firmware_predicts_the_predecessors_echoed_ping():
+    """Hand check of the firmware's cross-talk prediction on the geometry above: wingman 1 pings at t_p, its echo
+    off the leader 15 m ahead comes back at t_p + 30/c (its broadcast's stamp); wingman 2 (15 m behind it)
+    triggers at t_p + 0.060, so that sound reaches it 45/c - 0.060 s after its trigger: an echo of
+    22.5 - 0.030 c = 12.20 m at 20 degC (c = 331.3 + 0.606 * 20 m/s), 2.8 m early. That echo is refused as masked, a true one is not."""
+    from wingguard.acoustics import speed_of_sound
+    from wingguard.firmware.wingman import WingmanFirmware
+
+    scn = load_scenario("convoy").with_overrides(**{"formation.wingmen": 2})
+    fw = WingmanFirmware(scn, None, None, None, None, None, agent=2)
+    c = speed_of_sound(20.0)
+    t_p = 3.0
+    stamp, t = t_p + 30.0 / c, t_p + 0.060
+    z_x = 0.5 * c * (45.0 / c - 0.060)
+    assert z_x == pytest.approx(12.20, abs=0.01)
+    assert fw._masked(z_x, 15.0, stamp, t) and fw._masked(z_x + 0.5, 15.0, stamp, t)
+    assert not fw._masked(15.0, 15.0, stamp, t) and not fw._masked(14.2, 15.0, stamp, t)
+    # the same stamp a period older says the same (the predecessor pings every period)
+    assert fw._masked(z_x, 15.0, stamp - scn.period, t)
+    # locked: wingman 2 triggers 6 ms after wingman 1, the echoed ping comes after its true echo: nothing refused
+    assert not fw._masked(15.0, 15.0, stamp, t_p + 0.006) and not fw._masked(12.2, 15.0, stamp, t_p + 0.006)
+
+
+def test_a_wingman_does_not_start_its_track_on_the_predecessors_ping():
+    """convoy seed 64 (probabilistic trigger): wingman 4's first echoes were its predecessor's ping echoed
+    (10.1-11.0 m, the same every cycle, with 15 m true); its track started on them and it evaded at 1.25 s
+    (commit 13af122). Now those echoes are refused as masked and it does not evade at start-up."""
+    scn = load_scenario("convoy").with_overrides(**{"guard.trigger": "probabilistic"})
+    rec = run_closed_loop(scn, 64, duration=4.0)
+    s = summarize(rec)
+    link4 = s["pairs"][3]
+    assert link4["evasions"] == [] and link4["min_separation"] > 14.0
+    assert s["agents"][3]["stats"]["echoes_masked"] > 0
+    r_hat, r_true = rec.chain[3].data["r_hat"], rec.chain[3].data["r_true"]
+    ok = np.isfinite(r_hat)
+    assert np.max(np.abs(r_hat[ok] - r_true[ok])) < 2.0  # never locked on the 4-5 m early echo

@@ -138,6 +138,21 @@ class WingmanFirmware:
         self._pred_wait = 2.0 * D / c  # s
         self._phase_lag = (3.0 * D / c - 0.5 * (2.0 * D / c + self.T)) % self.T  # s after the predecessor's ping
         self._phase_tol = 0.005  # s, locked closer than this
+        # and it predicts where that echo lands: the predecessor's broadcast is stamped when its own echo came
+        # back (its ping plus ~2 r_p / c); the same sound, going on past it, reaches this ranger r / c later, so
+        # it arrives (stamp + r / c - t) mod T after this wingman's trigger, with r its radio range (the r_p
+        # terms cancel). An echo that matches that arrival better than it matches the radio range, while the
+        # arrival is clearly earlier than the true echo, is the predecessor's ping: refused (``echoes_masked``).
+        # The prediction's error is the predecessor's echo noise (its stamp) and half the radio range's.
+        self._c = c  # m/s
+        var_rho = 2.0 * scn.robot.position_noise_std ** 2  # m^2, radio range (two position fixes)
+        self._xtalk_var_x = scn.filter_r + 0.25 * var_rho  # m^2, echo about the predicted cross-talk range
+        self._xtalk_var_t = scn.filter_r + var_rho  # m^2, true echo about the radio range
+        self._xtalk_early = 2.0 * math.sqrt(self._xtalk_var_t)  # m, a cross-talk echo earlier than this misleads
+        self.echoes_masked = 0
+        # the predecessor's phase is read from a stamp of its last cycle only (it may have re-phased since an
+        # older one: at most one period and a half old, an echo wait past its period included)
+        self._xtalk_stamp_age = 1.5 * self.T  # s
         self._delay = 0.0  # s the current cycle is stretched by
         self._last_rephase = -math.inf  # s
         self.rephases = 0
@@ -190,10 +205,21 @@ class WingmanFirmware:
         # while recovering, the radio range is the better estimate: an echo that disagrees with it (an outlier
         # the filter's wide open gate would take) is refused the same way
         check = self.check_crosstalk or self.guard.mode == Mode.RECOVER
+        masked = False  # this ping's echo was the predecessor's ping (it says nothing about the range)
         if z is not None and check and leader is not None and age <= self.aid_timeout:
-            if abs(z - radio_range(leader, age, x, y)) > self._xtalk_tol:
+            rho = radio_range(leader, age, x, y)
+            if abs(z - rho) > self._xtalk_tol:
                 z = None
                 self.echoes_refused += 1
+            elif self.check_crosstalk and age <= self._xtalk_stamp_age and self._masked(z, rho, leader.t, t):
+                z, masked = None, True
+                self.echoes_masked += 1
+        if (z is not None and self.check_crosstalk and not self.filter.initialized
+                and (leader is None or age > self._xtalk_stamp_age)):
+            # no broadcast from the predecessor's last cycle: nothing tells its echoed ping from a true echo
+            # (its phase may have moved since an older one), and a track started on it holds (the same wrong
+            # echo every cycle); start only with a fresh stamp
+            z = None
         f = self.filter
         r_prev = f.estimate[0] if f.initialized else math.nan
         # own speed and acceleration referred from the read (after the echo wait) to the trigger t
@@ -230,8 +256,11 @@ class WingmanFirmware:
             if prev is None or abs(z - prev) > self._boot_tol:
                 z = None
         # pings in a row that gave the filter nothing: timed out, or an echo refused above (disagreeing with
-        # the radio range while recovering, or the first of two while re-acquiring a lost track)
-        self.timeouts = self.timeouts + 1 if z is None else 0
+        # the radio range while recovering, or the first of two while re-acquiring a lost track); a masked
+        # ping (the predecessor's echo stopped the timer) says nothing about what is within reach: it neither
+        # counts nor resets
+        if not masked:
+            self.timeouts = self.timeouts + 1 if z is None else 0
         if getattr(f, "censor_reach", None) is not None:  # filter.censor: a timeout is "beyond reach"
             f.step(z, c, zu, timeout=echo.ticks is None)
         else:
@@ -264,6 +293,20 @@ class WingmanFirmware:
         nan = math.nan
         return CycleLog(t, nan if z is None else z, c, nan if zu is None else zu, r, u, a, var_r, var_u, var_a,
                         int(mode), v, w, d_l, d_r, age, tof, compute, event)
+
+    def _masked(self, z: float, rho: float, stamp: float, t: float) -> bool:
+        """True if echo ``z`` (m, raw) is the predecessor's ping echoed by the agent ahead of it.
+
+        Its predicted range is c/2 ((stamp + rho / c - t) mod T) (``rho``: the radio range, m; ``stamp``:
+        the predecessor's newest broadcast, stamped when its own echo came back; ``t``: this trigger). It is
+        refused when that lies clearly before the radio range (a cross-talk echo close to the true one is
+        nearly right and is kept) and ``z`` is nearer to it than to the radio range in standard deviations.
+        """
+        z_x = 0.5 * self._c * ((stamp + rho / self._c - t) % self.T)
+        if z_x > rho - self._xtalk_early:
+            return False
+        dx, dt = z - z_x, z - rho
+        return dx * dx / self._xtalk_var_x < dt * dt / self._xtalk_var_t
 
     def take_delay(self) -> float:
         """s the executive stretches the cycle just run (re-phasing), once; 0 when none."""

@@ -169,7 +169,12 @@ class Guard:
         # p >= p_alert  <=>  r_min <= r_safe + z sigma: the decision needs no erfc (the 8051 keeps z)
         self.z_alert = NormalDist().inv_cdf(1.0 - cfg.p_alert)
         self.last_p = math.nan  # probabilistic trigger: the breach probability at its last alert (for logs)
-        self.t_first = None  # time of the first estimate (the probabilistic rule waits track_settle after it)
+        self.t_first = None  # time of the first estimate
+        # the probabilistic rule waits until the track has had echoes for track_settle: the time since the first
+        # estimate counts only over cycles in which an echo was taken (a track whose echoes were masked or lost
+        # since it started still rests on its first one or two, with the start-up covariance)
+        self.settled = 0.0  # s of track with echoes
+        self._t_prev = None  # s, the previous cycle with an estimate
 
     def _probabilistic(self, r: float, u: float, a: float, cov, v_own: float, radio_age: float) -> str:
         """Alert reason, or "", from the breach probability over the stopping manoeuvre."""
@@ -212,7 +217,7 @@ class Guard:
                 and u == u and a == a and v_own == v_own):
             # a track is confirmed before it alerts (the filter's start-up covariance is its prior, not news,
             # and the first estimate may rest on one spurious echo): until then only r_hat <= r_safe alerts
-            if self.t_first is not None and t - self.t_first >= c.track_settle - TIME_EPS:
+            if self.settled >= c.track_settle - TIME_EPS:
                 return self._probabilistic(r, u, a, cov, v_own, radio_age)
             return f"r_hat <= r_safe {c.r_safe:g} m (track settling)" if r <= c.r_safe else ""
         # threshold, predictive, and the probabilistic rule's fallback without a
@@ -266,8 +271,12 @@ class Guard:
         """
         c = self.cfg
         mode = self.mode
-        if self.t_first is None and r == r:
-            self.t_first = t
+        if r == r:
+            if self.t_first is None:
+                self.t_first = t
+            elif range_age < t - self._t_prev - TIME_EPS or range_age <= TIME_EPS:
+                self.settled += t - self._t_prev  # an echo was taken since the previous cycle
+            self._t_prev = t
         if r != r:  # no estimate yet: nothing to evade from; not safe either once the ranger stays silent
             if mode == Mode.FAILSAFE or range_age <= c.range_timeout + TIME_EPS:
                 return None

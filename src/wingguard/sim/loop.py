@@ -275,7 +275,7 @@ class InProcessBackend:
                 "radio_frames_corrupt": radio.reader.checksum_errors, "radio_frames_received": radio.received,
                 "radio_frames_refused": radio.implausible + fw.radio_refused,
                 "gated_outliers": getattr(fw.filter, "rejects", 0) + getattr(fw.filter, "rejects_speed", 0),
-                "echoes_refused": fw.echoes_refused, "rephases": fw.rephases}
+                "echoes_refused": fw.echoes_refused, "echoes_masked": fw.echoes_masked, "rephases": fw.rephases}
 
     def close(self, outcome: str, message: str) -> dict:
         return {}
@@ -424,6 +424,7 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
         if N > 1:
             stats["crosstalk_echoes"] = world.crosstalk_echoes[i]
             stats["echoes_refused"] = cnt.get("echoes_refused", 0)
+            stats["echoes_masked"] = cnt.get("echoes_masked", 0)
             stats["rephases"] = cnt.get("rephases", 0)
         stats.update(b.close(outcome, message))
         m = done[i - 1]
