@@ -149,6 +149,7 @@ class WingmanFirmware:
         self._xtalk_var_x = scn.filter_r + 0.25 * var_rho  # m^2, echo about the predicted cross-talk range
         self._xtalk_var_t = scn.filter_r + var_rho  # m^2, true echo about the radio range
         self._xtalk_early = 2.0 * math.sqrt(self._xtalk_var_t)  # m, a cross-talk echo earlier than this misleads
+        self._xtalk_start_tol = 3.0 * math.sqrt(self._xtalk_var_t)  # m, a starting echo about the radio range
         self.echoes_masked = 0
         # the predecessor's phase is read from a stamp of its last cycle only (it may have re-phased since an
         # older one: at most one period and a half old, an echo wait past its period included)
@@ -206,9 +207,15 @@ class WingmanFirmware:
         # the filter's wide open gate would take) is refused the same way
         check = self.check_crosstalk or self.guard.mode == Mode.RECOVER
         masked = False  # this ping's echo was the predecessor's ping (it says nothing about the range)
+        f = self.filter
+        # a track (re)started on an echo holds on to it: while starting or re-acquiring, the echoes that start
+        # it must agree with the radio range at 3 sigma (a cross-talk echo whose prediction failed, because the
+        # predecessor's own echo, and so its stamp, was early, is caught here when it is more than ~3.7 m early)
+        starting = self.check_crosstalk and (not f.initialized or t - self.last_range_t > self.range_timeout + 1e-6
+                                             or f.variances[0] > self.var_bound)
         if z is not None and check and leader is not None and age <= self.aid_timeout:
             rho = radio_range(leader, age, x, y)
-            if abs(z - rho) > self._xtalk_tol:
+            if abs(z - rho) > (self._xtalk_start_tol if starting else self._xtalk_tol):
                 z = None
                 self.echoes_refused += 1
             elif self.check_crosstalk and age <= self._xtalk_stamp_age and self._masked(z, rho, leader.t, t):
@@ -220,7 +227,6 @@ class WingmanFirmware:
             # (its phase may have moved since an older one), and a track started on it holds (the same wrong
             # echo every cycle); start only with a fresh stamp
             z = None
-        f = self.filter
         r_prev = f.estimate[0] if f.initialized else math.nan
         # own speed and acceleration referred from the read (after the echo wait) to the trigger t
         v_own, a_own = own_motion(0.5 * (vl + vr), 0.5 * (self.cmd[0] + self.cmd[1]), tof, self.robot.wheel_tau,
