@@ -12,11 +12,18 @@ seeds:
 
 * ``none``: no defence (echoes taken as they come);
 * ``refuse``: echoes that disagree with the radio range are refused;
-* ``refuse+lock`` (shipped): and the executive phase-locks after its
-  predecessor so that echo lands after its own true echo.
+* ``refuse+lock``: and the executive phase-locks after its
+  predecessor so that echo lands after its own true echo;
+* ``refuse+lock+predict`` (shipped): and it predicts that echo's arrival from
+  the predecessor's broadcast stamp and refuses the echoes it explains; a
+  track starts only on a fresh stamp and on echoes within 3 sigma of the
+  radio range (docs/convoy.md).
 
 Prints per variant: runs where a link lost the formation (peak spacing error
-> 10 m), cross-talk echoes per wingman-minute, worst separation, breaches.
+> 10 m), cross-talk echoes per wingman-minute, worst separation, runs with a
+breach, runs with a nuisance evasion on any link, echoes refused as masked
+per wingman-minute. (The scenario's trigger: `convoy` ships the probabilistic
+one.)
 """
 
 from __future__ import annotations
@@ -43,9 +50,12 @@ def _variant(name: str):
     def init(self, *a, **k):
         _INIT(self, *a, **k)
         if name == "none":
-            self.check_crosstalk = False
+            self.check_crosstalk = self.predict_crosstalk = False
         elif name == "refuse":
             self._phase_tol = 1.0  # never re-phase
+            self.predict_crosstalk = False
+        elif name == "refuse+lock":
+            self.predict_crosstalk = False
     return init
 
 
@@ -62,11 +72,11 @@ def main() -> None:
           f"{3 * D / c * 1e3:.1f} ms after its ping; it masks the true echo (2D/c = {2 * D / c * 1e3:.1f} ms) "
           f"for {2 * D / (c * T):.0%} of uniformly random phase pairs\n")
     print(f"convoy, {args.wingmen} wingmen, guard on, seeds 0..{args.seeds - 1}\n")
-    print(f"{'firmware':12s} {'runs w/ a lost link':>20s} {'x-talk echoes/wingman-min':>26s} "
-          f"{'worst sep (m)':>14s} {'breaches':>9s}")
-    for name in ("none", "refuse", "refuse+lock"):
+    print(f"{'firmware':20s} {'runs w/ a lost link':>20s} {'x-talk echoes/wingman-min':>26s} "
+          f"{'worst sep (m)':>14s} {'breaches':>9s} {'runs w/ a nuisance evasion':>27s} {'masked/wingman-min':>19s}")
+    for name in ("none", "refuse", "refuse+lock", "refuse+lock+predict"):
         fw_mod.WingmanFirmware.__init__ = _variant(name)
-        lost = xt = breaches = 0
+        lost = xt = breaches = nuis = masked = 0
         worst = np.inf
         for seed in range(args.seeds):
             s = summarize(run_closed_loop(scn, seed))
@@ -75,9 +85,11 @@ def main() -> None:
             xt += sum(p["crosstalk_echoes"] for p in pairs)
             worst = min(worst, s["min_separation"])
             breaches += s["breaches"] > 0
+            nuis += any(p["nuisance_evasions"] > 0 for p in pairs)
+            masked += sum(a["stats"].get("echoes_masked", 0) for a in s["agents"])
         fw_mod.WingmanFirmware.__init__ = _INIT
         minutes = args.seeds * args.wingmen * scn.duration / 60.0
-        print(f"{name:12s} {lost:>14d} of {args.seeds:<3d} {xt / minutes:26.1f} {worst:14.2f} {breaches:9d}")
+        print(f"{name:20s} {lost:>14d} of {args.seeds:<3d} {xt / minutes:26.1f} {worst:14.2f} {breaches:9d} {nuis:>20d} of {args.seeds:<3d} {masked / minutes:19.1f}")
 
 
 if __name__ == "__main__":

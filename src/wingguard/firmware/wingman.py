@@ -151,6 +151,8 @@ class WingmanFirmware:
         self._xtalk_early = 2.0 * math.sqrt(self._xtalk_var_t)  # m, a cross-talk echo earlier than this misleads
         self._xtalk_start_tol = 3.0 * math.sqrt(self._xtalk_var_t)  # m, a starting echo about the radio range
         self.echoes_masked = 0
+        self.predict_crosstalk = self.check_crosstalk  # the prediction and the start-up rules below (a switch for
+        # benchmarks/convoy_crosstalk.py's side by side)
         # the predecessor's phase is read from a stamp of its last cycle only (it may have re-phased since an
         # older one: at most one period and a half old, an echo wait past its period included)
         self._xtalk_stamp_age = 1.5 * self.T  # s
@@ -211,17 +213,17 @@ class WingmanFirmware:
         # a track (re)started on an echo holds on to it: while starting or re-acquiring, the echoes that start
         # it must agree with the radio range at 3 sigma (a cross-talk echo whose prediction failed, because the
         # predecessor's own echo, and so its stamp, was early, is caught here when it is more than ~3.7 m early)
-        starting = self.check_crosstalk and (not f.initialized or t - self.last_range_t > self.range_timeout + 1e-6
+        starting = self.predict_crosstalk and (not f.initialized or t - self.last_range_t > self.range_timeout + 1e-6
                                              or f.variances[0] > self.var_bound)
         if z is not None and check and leader is not None and age <= self.aid_timeout:
             rho = radio_range(leader, age, x, y)
             if abs(z - rho) > (self._xtalk_start_tol if starting else self._xtalk_tol):
                 z = None
                 self.echoes_refused += 1
-            elif self.check_crosstalk and age <= self._xtalk_stamp_age and self._masked(z, rho, leader.t, t):
+            elif self.predict_crosstalk and age <= self._xtalk_stamp_age and self._masked(z, rho, leader.t, t):
                 z, masked = None, True
                 self.echoes_masked += 1
-        if (z is not None and self.check_crosstalk and not self.filter.initialized
+        if (z is not None and self.predict_crosstalk and not self.filter.initialized
                 and (leader is None or age > self._xtalk_stamp_age)):
             # no broadcast from the predecessor's last cycle: nothing tells its echoed ping from a true echo
             # (its phase may have moved since an older one), and a track started on it holds (the same wrong
