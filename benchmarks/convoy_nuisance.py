@@ -58,7 +58,7 @@ def _one(job):
                 continue
             k = int(np.argmin(np.abs(d["t"] - ev["start"])))
             reason = next((e.reason for e in rec.chain[i].events
-                           if e.new == Mode.EVADE and abs(e.t - ev["start"]) < 1e-6), "?")
+                           if e.new == Mode.EVADE and abs(e.t - ev["start"]) < 1e-3), "?")  # starts are rounded to ms
             pred_evading = False
             if pred is not None:
                 kp = int(np.searchsorted(pred["t"], ev["start"]))
