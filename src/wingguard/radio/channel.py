@@ -44,7 +44,9 @@ from wingguard.radio.xbee import (
     RX_OVERHEAD,
     TX_OVERHEAD,
     receive_packet_frame,
+    rx_frame_of_sum,
     transmit_request_frame,
+    tx_frame_len,
 )
 
 __all__ = [
@@ -170,9 +172,17 @@ class SharedChannel:
         self.lost_outage = 0  # (frame, link) losses in a scheduled outage
         self.corrupted = 0
         self.delivered = 0
-        self.last_tx_frame = b""
+        self._last_tx: bytes | tuple = b""  # the last Transmit Request, or (payload, seq) to build it from
         self.last_latency = float("nan")  # s from send to the last byte of the last delivered frame
         self._latency_sum = 0.0
+
+    @property
+    def last_tx_frame(self) -> bytes:
+        """The last Transmit Request written on a transmitter's UART (b"" before the first)."""
+        last = self._last_tx
+        if isinstance(last, tuple):
+            last = self._last_tx = transmit_request_frame(*last)
+        return last
 
     @property
     def mean_latency(self) -> float:
@@ -205,7 +215,7 @@ class SharedChannel:
         frame = transmit_request_frame(payload, self.sent_by[tx])
         self.sent_by[tx] += 1
         self.sent += 1
-        self.last_tx_frame = frame
+        self._last_tx = frame
         tx_done = max(t, self._tx_free[tx]) + len(frame) * self._byte_time
         self._tx_free[tx] = tx_done
         n = len(payload)
@@ -344,17 +354,21 @@ class RadioChannel(SharedChannel):
         # chain, corruption and timing of every frame are those of SharedChannel: tests/test_fast_paths.py).
         cfg, link = self.cfg, self._link
         u_ge, u_loss, u_access, u_corrupt, u_pos, u_mask = link.next_draws()
-        frame = transmit_request_frame(payload, self.sent_by[0])
-        self.sent_by[0] += 1
+        payload = bytes(payload)
+        psum = sum(payload)  # both frames' checksums take it
+        seq = self.sent_by[0]
+        self._last_tx = (payload, seq)  # the Transmit Request is built only if someone looks at it
+        self.sent_by[0] = seq + 1
         self.sent += 1
-        self.last_tx_frame = frame
-        tx_done = max(t, self._tx_free[0]) + len(frame) * self._byte_time
+        free = self._tx_free[0]
+        tx_done = (free if free > t else t) + tx_frame_len(payload, psum, seq) * self._byte_time  # max(t, free)
         self._tx_free[0] = tx_done
         n = len(payload)
         air = self._air_time.get(n)
         if air is None:
             air = self._air_time[n] = air_time(n, cfg.air_bitrate)
-        start = max(tx_done, max(tx_done, self._own_air_free[0])) + u_access * cfg.access_delay_max
+        own = self._own_air_free[0]  # max(tx_done, max(tx_done, own)): the node's own last frame off the air
+        start = (own if own > tx_done else tx_done) + u_access * cfg.access_delay_max
         end = start + air
         self._own_air_free[0] = end
         outage = bool(self._outages) and self.in_outage(t)
@@ -368,19 +382,20 @@ class RadioChannel(SharedChannel):
             self.lost += 1
             self.lost_outage += outage
             return
-        rx_bytes = receive_packet_frame(payload, self.addresses[0])
+        rx_bytes = rx_frame_of_sum(payload, psum, self.addresses[0])
         if u_corrupt < cfg.corrupt_prob:
             i = int(u_pos * len(rx_bytes))
             rx_bytes = rx_bytes[:i] + bytes((rx_bytes[i] ^ (1 + int(u_mask * 255)),)) + rx_bytes[i + 1:]
             link.corrupted += 1
             self.corrupted += 1
-        begin = max(end, self._rx_free[1])
-        self._rx_free[1] = begin + len(rx_bytes) * self._byte_time
+        free = self._rx_free[1]
+        begin = free if free > end else end  # max(end, free)
+        done = self._rx_free[1] = begin + len(rx_bytes) * self._byte_time
         self._rx_queue[1].append([begin, rx_bytes, 0, False])
         link.delivered += 1
         self.delivered += 1
-        self.last_latency = self._rx_free[1] - t
-        self._latency_sum += self.last_latency
+        latency = self.last_latency = done - t
+        self._latency_sum += latency
 
     def receive(self, t: float, rx: int = 1) -> bytes:
         """Read the wingman's UART: every byte received by time ``t`` not read yet (may end inside a frame)."""

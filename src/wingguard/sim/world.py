@@ -17,7 +17,7 @@ from ..plant.motor import L298N
 from ..plant.robot import DiffDriveRobot
 from ..plant.ultrasonic import UltrasonicSensor
 from ..radio.channel import RadioChannel, SharedChannel
-from ..radio.link import LeaderRadio
+from ..radio.link import _RATE_EPS, LeaderRadio
 from ..radio.xbee import node_address
 from ..types import Echo, LeaderState
 
@@ -46,6 +46,9 @@ class _Normals:
             fresh = self.rng.standard_normal(_NAV_BLOCK).tolist()
             fresh.reverse()
             buf[:0] = fresh  # the remaining draws (at the end) come first
+        if n == 2:  # the readings' pairs (encoders, position fix)
+            pop = buf.pop
+            return [pop(), pop()]
         return [buf.pop() for _ in range(n)]
 
     def one(self) -> float:
@@ -157,8 +160,37 @@ class World:
     # -- outputs to the wingmen's hardware --------------------------------
     def truth(self, i: int = 1) -> tuple[float, float, float, float]:
         """Exact (r, u, a, off_axis) of link i (agent i-1 ahead of wingman i) now."""
-        self._sync(i - 1, i)
+        if self._lazy:
+            self._sync(i - 1, i)
         return relative_truth(self.agents[i - 1], self.agents[i])
+
+    def reseed(self, seed: int) -> None:
+        """Fresh noise from this instant on: multilevel splitting's branch point.
+
+        Every random generator of the plant (ultrasonic sensors, navigation
+        and encoder noise, the leader's broadcast noise, every radio link)
+        restarts from a child of ``SeedSequence([seed, 0x5B1])``, and the
+        draws already fetched in blocks are dropped, so nothing drawn after
+        this call repeats the stream it replaces. Everything that happened
+        before stays as it was: a run replayed with the same seed up to here
+        is in the same state, and its future is a new draw of the noise.
+        """
+        gens, seen = [], set()
+        for g in ([s._rng for s in self.sensors] + [nav.rng for nav in self._nav] + [self.leader_radio._rng]
+                  + [link.rng for links in self.channel.links.values() for _, link in links]):
+            if g is not None and id(g) not in seen:
+                seen.add(id(g))
+                gens.append(g)
+        for g, child in zip(gens, np.random.SeedSequence([int(seed), 0x5B1]).spawn(len(gens))):
+            g.bit_generator.state = np.random.PCG64(child).state
+        for s in self.sensors:
+            s.drop_drawn()
+        for nav in self._nav:
+            nav.buf = []
+        self.leader_radio._noise = []
+        for links in self.channel.links.values():
+            for _, link in links:
+                link.draws = []
 
     def ping(self, i: int = 1, rel: tuple[float, float, float, float] | None = None) -> Echo:
         """Trigger wingman i's ultrasonic sensor now; the echo reflects at t + tof/2.
@@ -171,7 +203,8 @@ class World:
         if the caller has just taken it (the same state: it is not computed
         twice).
         """
-        self._sync(i - 1, i)
+        if self._lazy:
+            self._sync(i - 1, i)
         r, u, _, off = relative_truth(self.agents[i - 1], self.agents[i]) if rel is None else rel
         sensor = self.sensors[i - 1]
         c = sensor.speed_of_sound
@@ -216,20 +249,23 @@ class World:
         """Measured left/right wheel speeds of wingman i, m/s."""
         n0, n1 = self._nav[i - 1].take(2)
         std = self._enc_std
-        self._sync(i)
+        if self._lazy:
+            self._sync(i)
         w = self.agents[i]
         return w.vl + n0 * std, w.vr + n1 * std
 
     def heading(self, i: int = 1) -> float:
         """Wingman i's heading sensor, rad."""
-        self._sync(i)
+        if self._lazy:
+            self._sync(i)
         return self.agents[i].theta + self._nav[i - 1].one() * self._heading_std
 
     def position(self, i: int = 1) -> tuple[float, float]:
         """Wingman i's own localization (GNSS-like), m."""
         n0, n1 = self._nav[i - 1].take(2)
         std = self._pos_std
-        self._sync(i)
+        if self._lazy:
+            self._sync(i)
         w = self.agents[i]
         return w.x + n0 * std, w.y + n1 * std
 
@@ -237,7 +273,8 @@ class World:
     def set_duty(self, duty_left: float, duty_right: float, i: int = 1) -> None:
         """Wingman i's motor duties through the L298N: wheel speed targets (the wheel lag does the rest)."""
         m = self.motor
-        self._sync(i)
+        if self._lazy:
+            self._sync(i)
         self.agents[i].command(m.steady_speed(duty_left), m.steady_speed(duty_right))
 
     def set_wheel_speeds(self, v_left: float, v_right: float) -> None:
@@ -261,7 +298,7 @@ class World:
         ap = self.autopilot
         ap.step(t, T)
         radio = self.leader_radio
-        if radio.due(t):  # leader_state()'s fields, without the object
+        if t * radio.rate + _RATE_EPS >= radio._next_tick:  # radio.due(t), inline; leader_state()'s fields, no object
             L = self.leader
             radio.broadcast(t, t, L.x, L.y, L.theta, 0.5 * (L.vl + L.vr), ap.accel_cmd, ap.maneuver)
         if self._lazy:
