@@ -274,8 +274,10 @@ class Guard:
         if r == r:
             if self.t_first is None:
                 self.t_first = t
-            elif range_age < t - self._t_prev - TIME_EPS or range_age <= TIME_EPS:
-                self.settled += t - self._t_prev  # an echo was taken since the previous cycle
+            elif c.trigger == "probabilistic":
+                dt = t - self._t_prev
+                if range_age < dt:  # an echo was taken since the previous cycle (exact: both are t - an earlier t)
+                    self.settled += dt
             self._t_prev = t
         if r != r:  # no estimate yet: nothing to evade from; not safe either once the ranger stays silent
             if mode == Mode.FAILSAFE or range_age <= c.range_timeout + TIME_EPS:
