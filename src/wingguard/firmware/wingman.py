@@ -231,7 +231,12 @@ class WingmanFirmware:
             if abs(z - rho) > (self._xtalk_start_tol if starting else self._xtalk_tol):
                 z = None
                 self.echoes_refused += 1
-            elif self.predict_crosstalk and age <= self._xtalk_stamp_age and self._masked(z, rho, leader.t, t):
+            elif self.predict_crosstalk and age <= self._xtalk_stamp_age and (
+                    self._masked(z, rho, leader.t, t) or (starting and self._xtalk_range(rho, leader.t, t)
+                                                          < rho - self._xtalk_early)):
+                # the echo is the predecessor's ping; or the track is starting while that ping is predicted to
+                # come first: a start waits for the phase lock (the prediction itself may be wrong, by the
+                # predecessor's own echo noise or an early echo of its own, and a start on a wrong echo holds)
                 z, masked = None, True
                 self.echoes_masked += 1
         if (z is not None and self.predict_crosstalk and not self.filter.initialized
@@ -313,6 +318,10 @@ class WingmanFirmware:
         return (t, nan if z is None else z, c, nan if zu is None else zu, r, u, a, var_r, var_u, var_a,
                 int(mode), v, w, d_l, d_r, age, tof, compute, event)
 
+    def _xtalk_range(self, rho: float, stamp: float, t: float) -> float:
+        """m, the range the predecessor's echoed ping reads as on a trigger at ``t`` (see :meth:`_masked`)."""
+        return 0.5 * self._c * ((stamp + rho / self._c - t) % self.T)
+
     def _masked(self, z: float, rho: float, stamp: float, t: float) -> bool:
         """True if echo ``z`` (m, raw) is the predecessor's ping echoed by the agent ahead of it.
 
@@ -321,7 +330,7 @@ class WingmanFirmware:
         refused when that lies clearly before the radio range (a cross-talk echo close to the true one is
         nearly right and is kept) and ``z`` is nearer to it than to the radio range in standard deviations.
         """
-        z_x = 0.5 * self._c * ((stamp + rho / self._c - t) % self.T)
+        z_x = self._xtalk_range(rho, stamp, t)
         if z_x > rho - self._xtalk_early:
             return False
         dx, dt = z - z_x, z - rho
