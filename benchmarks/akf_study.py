@@ -47,13 +47,7 @@ from wingguard.estimation.registry import make_estimator
 from wingguard.report.filters import ci95, run_estimator, score, tune_q
 from wingguard.sim.streams import generate_stream
 
-HERE = Path(__file__).resolve().parent
-SCENARIOS = {
-    "paper": "paper",
-    "val_timing": str(HERE / "scenarios" / "val_timing.toml"),
-    "val_noisy": str(HERE / "scenarios" / "val_noisy.toml"),
-    "val_quiet": str(HERE / "scenarios" / "val_quiet.toml"),
-}
+from _scenarios import SCENARIOS  # noqa: E402 (benchmarks/ is on the path when a benchmark runs)
 GRID = {
     "s_min": (0.003, 0.01, 0.03, 0.1),
     "rise": (3.0, 10.0, 30.0),

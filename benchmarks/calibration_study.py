@@ -54,13 +54,7 @@ from wingguard.sim.streams import generate_stream
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import cpu_model  # noqa: E402
 
-HERE = Path(__file__).resolve().parent
-SCENARIOS = {
-    "paper": "paper",
-    "val_timing": str(HERE / "scenarios" / "val_timing.toml"),
-    "val_noisy": str(HERE / "scenarios" / "val_noisy.toml"),
-    "val_quiet": str(HERE / "scenarios" / "val_quiet.toml"),
-}
+from _scenarios import SCENARIOS  # noqa: E402 (benchmarks/ is on the path when a benchmark runs)
 ROWS = ("akf", "akf-radio")
 # variant name -> scenario overrides
 VARIANTS: dict[str, dict] = {
