@@ -97,107 +97,59 @@ class DiffDriveRobot:
         straightforward per-step evaluation with attribute look-ups hoisted into
         locals; every float operation is the same, in the same order, so the results
         are bit for bit those of computing ``v``, ``omega`` and ``_wheel_accel`` anew
-        at each sub-step (tests/test_fast_paths.py checks it against that form). The
-        default four sub-steps are written out without the loop, a sub-step's end
-        speeds (``v``, ``omega``) reused as the next one's start: the same values.
+        at each sub-step (tests/test_fast_paths.py checks it against that form); a
+        sub-step's end speeds (``v``, ``omega``) are reused as the next one's start:
+        the same values.
         """
         h = dt / substeps
         cmd_l, cmd_r, tau, am, b = self.cmd_l, self.cmd_r, self.tau, self.a_max, self.b
         nam = -am
         vl, vr, x, y, th0, odo = self.vl, self.vr, self.x, self.y, self.theta, self.odometer
         cos, sin = math.cos, math.sin
-        if substeps == 4:  # the same sub-steps written out (no loop; v, omega at a sub-step's end start the next)
-            v0, w0 = 0.5 * (vl + vr), (vr - vl) / b
-            al = (cmd_l - vl) / tau
-            al = am if al > am else (nam if al < nam else al)
-            ar = (cmd_r - vr) / tau
-            ar = am if ar > am else (nam if ar < nam else ar)
-            if vl + al * h == vl and vr + ar * h == vr and vl != 0.0 and vr != 0.0:
-                # the wheels hold (their lag steps round to nothing; non-zero, so equal means the same bits): every
-                # sub-step has these v and omega, and only the pose moves, by the same operations
-                vm, wm = 0.5 * (v0 + v0), 0.5 * (w0 + w0)
-                hw, dth, dodo = 0.5 * wm * h, wm * h, (vm if vm > 0.0 else -vm) * h
-                if hw == 0.0:  # straight: th0 + (+-0) is the same angle at every sub-step
+        v0, w0 = 0.5 * (vl + vr), (vr - vl) / b
+        al = (cmd_l - vl) / tau
+        al = am if al > am else (nam if al < nam else al)
+        ar = (cmd_r - vr) / tau
+        ar = am if ar > am else (nam if ar < nam else ar)
+        if vl + al * h == vl and vr + ar * h == vr and vl != 0.0 and vr != 0.0:
+            # the wheels hold (their lag steps round to nothing; non-zero, so equal means the same bits): every
+            # sub-step has these v and omega, and only the pose moves, by the same operations
+            vm, wm = 0.5 * (v0 + v0), 0.5 * (w0 + w0)
+            hw, dth, dodo = 0.5 * wm * h, wm * h, (vm if vm > 0.0 else -vm) * h
+            if hw == 0.0:  # straight: th0 + (+-0) is the same angle at every sub-step
+                th = th0 + hw
+                dx, dy = vm * cos(th) * h, vm * sin(th) * h
+                for _ in range(substeps):
+                    x += dx
+                    y += dy
+                    th0 += dth
+                    odo += dodo
+            else:
+                for _ in range(substeps):
                     th = th0 + hw
-                    dx, dy = vm * cos(th) * h, vm * sin(th) * h
-                    x = x + dx + dx + dx + dx
-                    y = y + dy + dy + dy + dy
-                    th0 = th0 + dth + dth + dth + dth
-                else:
-                    for _ in range(4):
-                        th = th0 + hw
-                        x += vm * cos(th) * h
-                        y += vm * sin(th) * h
-                        th0 += dth
-                odo = odo + dodo + dodo + dodo + dodo
-                self.x, self.y, self.theta, self.odometer = x, y, th0, odo
-                return
-            vl += al * h
-            vr += ar * h
-            v1, w1 = 0.5 * (vl + vr), (vr - vl) / b
-            vm, wm = 0.5 * (v0 + v1), 0.5 * (w0 + w1)
-            th = th0 + 0.5 * wm * h
-            x += vm * cos(th) * h
-            y += vm * sin(th) * h
-            th0 += wm * h
-            odo += (vm if vm > 0.0 else -vm) * h
-            v0, w0 = v1, w1
-            al = (cmd_l - vl) / tau
-            al = am if al > am else (nam if al < nam else al)
-            ar = (cmd_r - vr) / tau
-            ar = am if ar > am else (nam if ar < nam else ar)
-            vl += al * h
-            vr += ar * h
-            v1, w1 = 0.5 * (vl + vr), (vr - vl) / b
-            vm, wm = 0.5 * (v0 + v1), 0.5 * (w0 + w1)
-            th = th0 + 0.5 * wm * h
-            x += vm * cos(th) * h
-            y += vm * sin(th) * h
-            th0 += wm * h
-            odo += (vm if vm > 0.0 else -vm) * h
-            v0, w0 = v1, w1
-            al = (cmd_l - vl) / tau
-            al = am if al > am else (nam if al < nam else al)
-            ar = (cmd_r - vr) / tau
-            ar = am if ar > am else (nam if ar < nam else ar)
-            vl += al * h
-            vr += ar * h
-            v1, w1 = 0.5 * (vl + vr), (vr - vl) / b
-            vm, wm = 0.5 * (v0 + v1), 0.5 * (w0 + w1)
-            th = th0 + 0.5 * wm * h
-            x += vm * cos(th) * h
-            y += vm * sin(th) * h
-            th0 += wm * h
-            odo += (vm if vm > 0.0 else -vm) * h
-            v0, w0 = v1, w1
-            al = (cmd_l - vl) / tau
-            al = am if al > am else (nam if al < nam else al)
-            ar = (cmd_r - vr) / tau
-            ar = am if ar > am else (nam if ar < nam else ar)
-            vl += al * h
-            vr += ar * h
-            v1, w1 = 0.5 * (vl + vr), (vr - vl) / b
-            vm, wm = 0.5 * (v0 + v1), 0.5 * (w0 + w1)
-            th = th0 + 0.5 * wm * h
-            x += vm * cos(th) * h
-            y += vm * sin(th) * h
-            th0 += wm * h
-            odo += (vm if vm > 0.0 else -vm) * h
-            self.vl, self.vr, self.x, self.y, self.theta, self.odometer = vl, vr, x, y, th0, odo
+                    x += vm * cos(th) * h
+                    y += vm * sin(th) * h
+                    th0 += dth
+                    odo += dodo
+            self.x, self.y, self.theta, self.odometer = x, y, th0, odo
             return
-        for _ in range(substeps):
-            al = (cmd_l - vl) / tau
-            al = am if al > am else (nam if al < nam else al)
-            ar = (cmd_r - vr) / tau
-            ar = am if ar > am else (nam if ar < nam else ar)
-            v0, w0 = 0.5 * (vl + vr), (vr - vl) / b
+        k = 0
+        while True:  # a sub-step's end speeds (v, omega) start the next one: the same values as computed anew
             vl += al * h
             vr += ar * h
-            # midpoint rule for the pose
-            vm, wm = 0.5 * (v0 + 0.5 * (vl + vr)), 0.5 * (w0 + (vr - vl) / b)
+            v1, w1 = 0.5 * (vl + vr), (vr - vl) / b
+            vm, wm = 0.5 * (v0 + v1), 0.5 * (w0 + w1)  # midpoint rule for the pose
             th = th0 + 0.5 * wm * h
             x += vm * cos(th) * h
             y += vm * sin(th) * h
             th0 += wm * h
-            odo += abs(vm) * h
+            odo += (vm if vm > 0.0 else -vm) * h
+            k += 1
+            if k == substeps:
+                break
+            v0, w0 = v1, w1
+            al = (cmd_l - vl) / tau
+            al = am if al > am else (nam if al < nam else al)
+            ar = (cmd_r - vr) / tau
+            ar = am if ar > am else (nam if ar < nam else ar)
         self.vl, self.vr, self.x, self.y, self.theta, self.odometer = vl, vr, x, y, th0, odo
