@@ -166,43 +166,9 @@ class Autopilot:
                 zu: float = math.nan) -> tuple[float, float]:
         """(v, omega) for the guard's mode; ``evasion_starts`` on the cycle EVADE was entered;
         ``radio_r`` and ``zu`` (radio range and speed, NaN = none) steer RECOVER."""
-        if mode == Mode.FORMATION:  # bearing() and formation(), inline: the hot path, the same operations
-            if leader is not None:
-                if age <= self.fresh:
-                    lh, ls = leader.heading, leader.speed
-                    dx = leader.x + ls * math.cos(lh) * age - x
-                    dy = leader.y + ls * math.sin(lh) * age - y
-                    err = ((math.atan2(dy, dx) - heading + _PI) % _TWO_PI - _PI) if dx * dx + dy * dy > 1.0 else 0.0
-                    self._los = heading + err
-                elif self._los == self._los:
-                    err = wrap(self._los - heading)
-                else:
-                    err = 0.0
-                self._bearing_now = err
-                v_lead = leader.speed + leader.accel_cmd * age
-                if not v_lead > 0.0:
-                    v_lead = 0.0  # max(0.0, v_lead)
-            else:
-                v_lead = self.v_ref
-            c = self.cfg
-            u = 0.0 if u_hat != u_hat else u_hat
-            e = 0.0 if r_hat != r_hat else r_hat - self.D  # no estimate yet: feed-forward only
-            target = v_lead + c.kp_sep * e + c.kd_sep * u
-            # _ramp(target, formation_max_accel, formation_max_decel)
-            T = self.T
-            dv = target - self.v_ref
-            lim_up, lim_dn = c.formation_max_accel * T, c.formation_max_decel * T
-            dv = lim_up if dv > lim_up else (-lim_dn if dv < -lim_dn else dv)
-            v = self.v_ref + dv
-            v = 0.0 if v < 0.0 else (self.v_max if v > self.v_max else v)
-            self.v_ref = v
-            if leader is None:  # _steer(...)
-                return v, 0.0
-            be = self._bearing_err = self._bearing_err + 0.4 * (self._bearing_now - self._bearing_err)
-            w = c.k_heading * be
-            limit = c.formation_max_yaw_rate
-            return v, (limit if w > limit else (-limit if w < -limit else w))
         self.bearing(leader, age, x, y, heading)
+        if mode == Mode.FORMATION:
+            return self.formation(r_hat, u_hat, leader, age, x, y, heading)
         if mode == Mode.EVADE:
             if evasion_starts:
                 self.start_evasion(leader, age, x, y, heading)
