@@ -22,7 +22,7 @@ from ...sim.runner import run_closed_loop
 from ...sim.summary import summarize
 from .robustness import robustness
 
-__all__ = ["Space", "evaluate_batch", "Evaluator"]
+__all__ = ["Space", "branched", "descent", "evaluate_batch", "Evaluator"]
 
 
 class Space:
@@ -53,6 +53,13 @@ def descent(r: np.ndarray, r_safe: float) -> list[tuple[float, int]]:
             low = x
             out.append((x, k))
     return out
+
+
+def branched(row: dict, cycle: int, branch_seed: int) -> tuple:
+    """The branch points of ``row``'s run replayed to the end of ``cycle``, then fresh noise from ``branch_seed``:
+    its own branch points up to there (later ones belong to the future being replaced) and the new one."""
+    kept = tuple(tuple(b) for b in row.get("branches", ()) if b[1] <= cycle)
+    return kept + ((1, int(cycle), int(branch_seed)),)
 
 
 def _evaluate_one(scn: Scenario, point: dict, seed: int, limit: float, branches: tuple = ()) -> dict:

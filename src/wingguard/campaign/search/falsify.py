@@ -27,7 +27,7 @@ import numpy as np
 
 from ...config import Scenario, apply_search_point
 from ...errors import UsageError
-from .evaluate import Evaluator
+from .evaluate import Evaluator, branched
 
 __all__ = ["branch_spec", "falsify", "scenario_toml", "write_worst"]
 
@@ -121,10 +121,7 @@ def branch_spec(branches) -> str:
 
 def _branch_of(inc: dict, lead: int, branch_seed: int) -> tuple:
     """The incumbent's noise up to ``lead`` cycles before its closest approach, fresh noise from there."""
-    closest = int(inc["descent"][-1][1])
-    cycle = max(0, closest - lead)
-    kept = tuple(tuple(b) for b in inc.get("branches", ()) if b[1] <= cycle)
-    return kept + ((1, cycle, int(branch_seed)),)
+    return branched(inc, max(0, int(inc["descent"][-1][1]) - lead), branch_seed)
 
 
 def _neighbours(inc: dict, k: int, step: float, rng: np.random.Generator) -> list[np.ndarray]:

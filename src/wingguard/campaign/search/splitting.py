@@ -50,7 +50,7 @@ from scipy import stats
 
 from ...config import Scenario
 from ...errors import UsageError
-from .evaluate import Evaluator
+from .evaluate import Evaluator, branched
 
 __all__ = ["ams", "clone_job", "combine_replicates", "p_below", "splitting_campaign"]
 
@@ -70,9 +70,7 @@ def first_below(descent: list, level: float) -> int:
 
 def clone_job(parent: dict, level: float, branch_seed: int) -> tuple:
     """(point, seed, branches) of a clone of ``parent``: its run up to its first fall below ``level``, then new noise."""
-    cycle = first_below(parent["descent"], level)
-    kept = [tuple(b) for b in parent.get("branches", []) if b[1] <= cycle]  # later ones belong to its own future
-    return parent["point"], parent["seed"], tuple(kept) + ((1, cycle, int(branch_seed)),)
+    return parent["point"], parent["seed"], branched(parent, first_below(parent["descent"], level), branch_seed)
 
 
 def ams(initial: list[tuple], run: Callable[[list[tuple]], list[dict]], n: int, k: int, budget: int,
