@@ -107,6 +107,10 @@ class _Link:
         self.rng, self.draws, self.bad = rng, [], False
         self.sent = self.lost = self.corrupted = self.delivered = 0
 
+    def drop_drawn(self) -> None:
+        """Forget the rows fetched ahead: the next frame refills from the generator."""
+        self.draws = []
+
     def next_draws(self) -> list[float]:
         # one row per frame: GE transition, loss, access delay, corruption, byte position, mask
         if not self.draws:  # the stream is the same in any block size: rows are drawn in order

@@ -161,6 +161,10 @@ class LeaderRadio:
         self.seq = 0
         self.sent = 0
 
+    def drop_drawn(self) -> None:
+        """Forget the broadcast noise fetched ahead: the next noisy broadcast refills from the generator."""
+        self._noise = []
+
     def due(self, t: float) -> bool:
         """True if a broadcast is due at time ``t`` (s)."""
         return t * self.rate + _RATE_EPS >= self._next_tick

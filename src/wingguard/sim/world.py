@@ -51,6 +51,10 @@ class _Normals:
             return [pop(), pop()]
         return [buf.pop() for _ in range(n)]
 
+    def drop_drawn(self) -> None:
+        """Forget the normals fetched ahead: the next read refills from the generator."""
+        self.buf = []
+
     def one(self) -> float:
         if not self.buf:
             self.buf = self.rng.standard_normal(_NAV_BLOCK).tolist()
@@ -183,14 +187,9 @@ class World:
                 gens.append(g)
         for g, child in zip(gens, np.random.SeedSequence([int(seed), 0x5B1]).spawn(len(gens))):
             g.bit_generator.state = np.random.PCG64(child).state
-        for s in self.sensors:
-            s.drop_drawn()
-        for nav in self._nav:
-            nav.buf = []
-        self.leader_radio._noise = []
-        for links in self.channel.links.values():
-            for _, link in links:
-                link.draws = []
+        for holder in (*self.sensors, *self._nav, self.leader_radio,
+                       *(link for links in self.channel.links.values() for _, link in links)):
+            holder.drop_drawn()
 
     def ping(self, i: int = 1, rel: tuple[float, float, float, float] | None = None) -> Echo:
         """Trigger wingman i's ultrasonic sensor now; the echo reflects at t + tof/2.
