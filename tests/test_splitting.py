@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import signal, stats
 
-from wingguard.campaign.search.evaluate import descent
+from wingguard.campaign.search.evaluate import descent, score_series
 from wingguard.campaign.search.falsify import scenario_toml
 from wingguard.campaign.search.splitting import ams, clone_job, combine_replicates, p_below
 from wingguard.cli import main
@@ -33,13 +33,18 @@ def _walk(seed: int, branches: tuple) -> np.ndarray:
     return np.cumsum(steps)
 
 
-def _toy_run(jobs):
+def _toy_run(jobs, lookahead: bool = False):
+    """Rows of toy runs. The score is the margin, or with ``lookahead`` the margin less the last step's
+    rise (a run that just climbed fast scores lower, as splitting's ``braking`` score does): below the
+    margin, so every breach still scores below 0, but not every run scoring below 0 breaches."""
     rows = []
     for point, seed, branches in jobs:
-        margin = B - _walk(seed, branches)  # the "separation margin": r - r_safe with r_safe = 0
-        d = descent(margin, 0.0)
+        x = _walk(seed, branches)
+        margin = B - x  # the "separation margin": r - r_safe with r_safe = 0
+        score = margin - np.maximum(0.0, np.diff(x, prepend=0.0)) if lookahead else margin
         rows.append({"ok": True, "error": None, "point": point, "seed": seed, "branches": [list(b) for b in branches],
-                     "rho": float(margin.min()), "descent": d, "breached": bool(margin.min() < 0)})
+                     "rho": float(margin.min()), "score": float(score.min()), "descent": descent(score, 0.0),
+                     "breached": bool(margin.min() < 0)})
     return rows
 
 
@@ -58,11 +63,12 @@ def _exceedance(b: float, dx: float = 0.005) -> float:
     return 1.0 - dens.sum() * dx
 
 
-def _toy_ams(rep: int, n: int = 40, k: int = 4, budget: int = 2000):
+def _toy_ams(rep: int, n: int = 40, k: int = 4, budget: int = 2000, lookahead: bool = False):
     rng = np.random.default_rng([99, rep])
     counter = iter(range(10**6))
     initial = [({}, 10_000 * rep + i, ()) for i in range(n)]
-    return ams(initial, _toy_run, n, k, budget, rng, lambda: 10**7 * (rep + 1) + next(counter))
+    return ams(initial, lambda jobs: _toy_run(jobs, lookahead), n, k, budget, rng,
+               lambda: 10**7 * (rep + 1) + next(counter))
 
 
 def test_grid_reference_is_converged_and_sane():
@@ -92,6 +98,22 @@ def test_ams_is_unbiased_for_the_walk_and_its_tail_curve_too():
     assert abs(tail.mean() - ref) < 3.5 * tail.std(ddof=1) / math.sqrt(len(tail)), (tail.mean(), ref)
 
 
+def test_ams_with_a_score_below_the_margin_counts_breaches_and_stays_unbiased():
+    truth = _exceedance(B)
+    reps = [_toy_ams(r, lookahead=True) for r in range(150)]
+    assert {r["status"] for r in reps} <= {"reached", "extinct"}
+    est = np.array([r["estimate"] for r in reps])
+    se = est.std(ddof=1) / math.sqrt(len(est))
+    assert abs(est.mean() - truth) < 3.5 * se, (est.mean(), truth, se)
+    # the final runs score below 0 more often than they breach, so counting S < 0 instead of breaches
+    # would overestimate: the estimator must count the target event
+    reached = [r for r in reps if r["status"] == "reached"]
+    n = 40
+    by_score = np.array([math.exp(r["log_p_level"]) * (r["snapshots"][-1][2] < 0).sum() / n for r in reached])
+    assert all((r["snapshots"][-1][2] < 0).sum() >= r["hits"] for r in reached)
+    assert by_score.mean() > truth + 3.5 * by_score.std(ddof=1) / math.sqrt(len(by_score))
+
+
 def test_ams_stops_on_its_budget_with_a_bound_not_an_estimate():
     r = _toy_ams(0, n=40, k=4, budget=80)
     assert r["status"] == "budget" and r["estimate"] is None and r["level"] > 0
@@ -119,6 +141,21 @@ def test_replicate_interval_is_students_t():
     lo, hi = stats.t.interval(0.95, 3, loc=np.mean(x), scale=stats.sem(x))
     assert c["mean"] == pytest.approx(np.mean(x))
     assert c["ci95"] == pytest.approx([max(0.0, lo), hi])
+
+
+def test_braking_score_by_hand():
+    """paper: r_safe 10, r_warn 12, a_stop = 3.5 * 6/7 = 3 m/s^2, so a closing speed u costs u^2 / 6 m."""
+    scn = load_scenario("paper")
+    d = {"r_true": np.array([14.0, 11.0, 13.0, 9.5]), "u_true": np.array([-2.0, -1.5, 1.0, 0.0]),
+         "r_hat": np.array([15.0, 10.5, np.nan, 9.0]), "mode": np.array([0, 1, 0, 1])}
+    want = [min(14.0, 12.0 - 1.0) - 4.0 / 6.0 - 10.0,  # reads 1 m long: the trigger comes at r = 11
+            11.0 - 2.25 / 6.0 - 10.0,  # evading: brakes from where it is
+            13.0 - 10.0,  # opening, no estimate yet
+            -0.5]  # a breach scores below 0
+    assert score_series(scn, d, "braking") == pytest.approx(want, abs=1e-12)
+    assert score_series(scn, d, "margin") == pytest.approx([4.0, 1.0, 3.0, -0.5], abs=1e-12)
+    with pytest.raises(ValueError):
+        score_series(scn, d, "nearest")
 
 
 def test_descent_lists_each_new_minimum():
@@ -171,9 +208,11 @@ def test_splitting_campaign_end_to_end(tmp_path):
     path.write_text(scenario_toml(scn) + '\n[search.ranges]\n"leader.decel" = [1.5, 3.0]\n')
     out = tmp_path / "ams"
     assert main(["campaign", str(path), "--splitting", "--runs", "10", "--replicates", "2", "--budget", "30",
-                 "--workers", "2", "--seed", "1", "--out", str(out)]) == 0
+                 "--workers", "2", "--seed", "1", "--score", "braking", "--out", str(out)]) == 0
     s = json.loads((out / "splitting.json").read_text())
     rows = list(csv.DictReader((out / "samples.csv").open()))
+    assert s["score"] == "braking"
+    assert all(float(r["score"]) <= float(r["rho"]) for r in rows)  # the braking margin never exceeds the margin
     assert len(rows) == s["runs_total"] == sum(r["runs"] for r in s["replicates"])
     assert all(r["runs"] <= 30 for r in s["replicates"]) and s["k"] == 1
     assert (out / "splitting.png").is_file()
@@ -197,6 +236,8 @@ def test_splitting_refuses_bad_input(capsys):
     assert "choose one" in capsys.readouterr().err
     assert main(["campaign", "paper", "--splitting", "--runs", "20", "--replicates", "1"]) == 2
     assert "--replicates must be at least 2" in capsys.readouterr().err
+    assert main(["campaign", "paper", "--score", "braking", "--runs", "20"]) == 2
+    assert "--score braking: the importance function is for --splitting only" in capsys.readouterr().err
     assert main(["campaign", "paper", "--splitting", "--runs", "5"]) == 2
     assert "--runs must be at least 10" in capsys.readouterr().err
     assert main(["campaign", "paper", "--splitting", "--runs", "20", "--split-k", "0"]) == 2

@@ -11,6 +11,7 @@ from pathlib import Path
 from ..argtypes import RUNS, WORKERS, int_range
 from ..config import load_scenario
 from ..errors import UsageError
+from .search.robustness import SCORES
 
 __all__ = ["add_commands"]
 
@@ -29,6 +30,8 @@ def _cmd_campaign(args) -> int:
     scn = load_scenario(args.scenario)
     if args.importance and args.splitting:
         raise UsageError("--importance and --splitting are two estimators; choose one")
+    if args.score != "margin" and not args.splitting:
+        raise UsageError(f"--score {args.score}: the importance function is for --splitting only")
     if args.importance:
         return _cmd_importance(args, scn)
     if args.splitting:
@@ -139,13 +142,13 @@ def _cmd_splitting(args, scn) -> int:
     out = _search_out(args.out, f"{scn.name}-splitting-{args.runs}-s{args.seed}")
     s = splitting_campaign(scn, args.runs, out, replicates=args.replicates, k=args.split_k, budget=budget,
                            seed=args.seed, workers=args.workers, scheduler=args.scheduler,
-                           cmd=_command_line("wingguard campaign --splitting"))
+                           cmd=_command_line("wingguard campaign --splitting"), score=args.score)
     lo, hi = s["ci95"]
     print(f"{scn.name} | {scn.filter.name}, {s['trigger']} trigger: {s['method']}, "
-          f"{s['runs_kept']} runs kept, k = {s['k']}")
+          f"{s['runs_kept']} runs kept, k = {s['k']}, {s['score']} score")
     for r in s["replicates"]:
         est = f"P(breach) = {r['estimate']:.3e}" if r["estimate"] is not None else \
-            f"stopped at level {r['level']:.3f} m, P(margin < level) = {math.exp(r['log_p_level']):.3e}"
+            f"stopped at level {r['level']:.3f} m, P({s['score']} < level) = {math.exp(r['log_p_level']):.3e}"
         print(f"  replicate {r['replicate'] + 1}: {r['status']}, {r['runs']} runs, {len(r['levels'])} levels; {est}")
     value = s.get("p_breach", s.get("p_bound"))
     print(f"{s['quantity']} = {value:.3e} (95% CI {lo:.3e}..{hi:.3e}, {s['interval']}); "
@@ -237,6 +240,9 @@ def add_commands(sub) -> None:
                    help="--splitting: runs killed per level at least (default --runs / 10)")
     c.add_argument("--budget", type=int, default=None,
                    help="--splitting: runs per replicate at most, the first --runs included (default 20 x --runs)")
+    c.add_argument("--score", choices=SCORES, default="margin",
+                   help="--splitting: the importance function: margin (r - r_safe) or braking (the margin left "
+                   "if the wingman braked once its estimate reached r_warn; docs/campaign.md) (default margin)")
     c.set_defaults(func=_cmd_campaign)
 
     f = sub.add_parser("falsify", help="search the scenario's [search] space for the worst case (CMA-ES, STL robustness)")

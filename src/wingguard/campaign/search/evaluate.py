@@ -20,9 +20,10 @@ from ...config import Scenario, SearchConfig, apply_search_point
 from ...errors import UsageError
 from ...sim.runner import run_closed_loop
 from ...sim.summary import summarize
-from .robustness import robustness
+from ...types import Mode
+from .robustness import SCORES, robustness
 
-__all__ = ["Space", "branched", "descent", "evaluate_batch", "Evaluator"]
+__all__ = ["SCORES", "Space", "branched", "descent", "evaluate_batch", "Evaluator", "score_series"]
 
 
 class Space:
@@ -55,6 +56,38 @@ def descent(r: np.ndarray, r_safe: float) -> list[tuple[float, int]]:
     return out
 
 
+def score_series(scn: Scenario, d: dict, kind: str) -> np.ndarray:
+    """A run's importance function per cycle, for multilevel splitting: how close the run can still get.
+
+    ``margin``: r_true - r_safe, the separation margin itself.
+
+    ``braking``: the margin the run would keep if the wingman began braking
+    at a_stop = control.evade_decel * guard.stop_share once its estimate
+    reached r_warn, closing at its current speed until then::
+
+        min(r, r_warn - (r_hat - r)) - max(0, -u)^2 / (2 a_stop) - r_safe     (not evading)
+        r - max(0, -u)^2 / (2 a_stop) - r_safe                                (evading)
+
+    An estimate that reads long (r_hat > r) delays the trigger by as much.
+    Both are at most the margin, so a breach (margin < 0 at some cycle)
+    always has a score below 0, which is what splitting needs of its score;
+    they differ in how early a run that is heading for a close approach
+    scores low: ``braking`` falls when the gap starts closing fast or the
+    estimate drifts, ``margin`` only when the gap is already small.
+    """
+    r = np.asarray(d["r_true"], float)
+    g = scn.guard
+    if kind == "margin":
+        return r - g.r_safe
+    if kind != "braking":
+        raise ValueError(f"unknown score {kind!r}; expected one of {SCORES}")
+    a_stop = scn.control.evade_decel * g.stop_share
+    close = np.maximum(0.0, -np.asarray(d["u_true"], float)) ** 2 / (2.0 * a_stop)
+    trig = np.fmin(r, g.r_warn - (np.asarray(d["r_hat"], float) - r))  # fmin: no estimate yet -> r
+    evading = np.asarray(d["mode"]).astype(int) == int(Mode.EVADE)
+    return np.where(evading, r, trig) - close - g.r_safe
+
+
 def branched(row: dict, cycle: int, branch_seed: int) -> tuple:
     """The branch points of ``row``'s run replayed to the end of ``cycle``, then fresh noise from ``branch_seed``:
     its own branch points up to there (later ones belong to the future being replaced) and the new one."""
@@ -62,7 +95,8 @@ def branched(row: dict, cycle: int, branch_seed: int) -> tuple:
     return kept + ((1, int(cycle), int(branch_seed)),)
 
 
-def _evaluate_one(scn: Scenario, point: dict, seed: int, limit: float, branches: tuple = ()) -> dict:
+def _evaluate_one(scn: Scenario, point: dict, seed: int, limit: float, branches: tuple = (),
+                  score: str = "margin") -> dict:
     s = apply_search_point(scn, point)
     rec = run_closed_loop(s, seed, branches=branches)
     summ = summarize(rec)
@@ -75,23 +109,29 @@ def _evaluate_one(scn: Scenario, point: dict, seed: int, limit: float, branches:
            "n_evasions": len(summ["evasions"]), "longest_evasion": round(float(longest), 3)}
     if branches:
         row["branches"] = [list(b) for b in branches]
-    row["descent"] = descent(d["r_true"], s.guard.r_safe)
+    if score == "margin":  # the score is the separation robustness itself
+        row["score"], row["descent"] = rho_sep, descent(d["r_true"], s.guard.r_safe)
+    else:
+        x = score_series(s, d, score)
+        row["score"], row["descent"] = float(x.min()), descent(x, 0.0)
     return row
 
 
-def evaluate_batch(scn: Scenario, jobs: list[tuple], limit: float) -> list[dict]:
+def evaluate_batch(scn: Scenario, jobs: list[tuple], limit: float, score: str = "margin") -> list[dict]:
     """Run (index, point, seed[, branches]) jobs, guard on; a run that raises becomes a row with its error
-    (rho = nan). ``branches``: the noise restarts of multilevel splitting, ((agent, cycle, seed), ...)."""
+    (rho = nan). ``branches``: the noise restarts of multilevel splitting, ((agent, cycle, seed), ...);
+    ``score``: the row's ``score`` and ``descent`` (:func:`score_series`)."""
     rows = []
     for idx, point, seed, *more in jobs:
         try:
-            row = _evaluate_one(scn, point, seed, limit, tuple(more[0]) if more else ())
+            row = _evaluate_one(scn, point, seed, limit, tuple(more[0]) if more else (), score)
         except Exception as exc:  # recorded, and the search goes on
             tb = traceback.extract_tb(exc.__traceback__)
             where = f" (at {tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
             row = {"seed": seed, "point": point, "ok": False, "error": f"{type(exc).__name__}: {exc}{where}",
                    "min_separation": math.nan, "breached": False, "first_breach": None, "rho": math.nan,
-                   "rho_evasion": math.nan, "n_evasions": 0, "longest_evasion": math.nan, "descent": []}
+                   "rho_evasion": math.nan, "n_evasions": 0, "longest_evasion": math.nan, "score": math.nan,
+                   "descent": []}
         row["index"] = idx
         rows.append(row)
     return rows
@@ -105,7 +145,7 @@ class Evaluator:
     """
 
     def __init__(self, scn: Scenario, workers: int | None = None, scheduler: str | None = None,
-                 progress=None) -> None:
+                 progress=None, score: str = "margin") -> None:
         if scn.search is None:
             raise UsageError(f"{scn.name}: the scenario has no [search] table (see docs/campaign.md)")
         self.scn = scn
@@ -113,6 +153,7 @@ class Evaluator:
         self.workers = workers or os.cpu_count() or 1
         self.scheduler = scheduler
         self.progress = progress  # callable(n_done) or None
+        self.score = score  # what each row's "score" and "descent" follow (score_series)
         self._cm = None
 
     def __enter__(self) -> "Evaluator":
@@ -135,7 +176,7 @@ class Evaluator:
         n_batches = max(self.workers, math.ceil(len(jobs) / 20))
         size = math.ceil(len(jobs) / n_batches)
         batches = [jobs[i : i + size] for i in range(0, len(jobs), size)]
-        futures = [self.client.submit(evaluate_batch, self._scn, b, self.space.evasion_limit, pure=False)
+        futures = [self.client.submit(evaluate_batch, self._scn, b, self.space.evasion_limit, self.score, pure=False)
                    for b in batches]
         got = {}
         for fut in as_completed(futures):

@@ -24,6 +24,8 @@ __all__ = ["evade_age", "robustness", "robustness_closed_form", "SPEC_SEPARATION
 SPEC_SEPARATION = "always (r >= {r_safe!r})"
 SPEC_EVASION = "always (evade_age <= {limit!r})"
 
+SCORES = ("margin", "braking")  # multilevel splitting's importance functions (evaluate.score_series)
+
 _SPECS: dict = {}
 
 

@@ -7,9 +7,13 @@ samples its interval cannot go below what plain Monte Carlo gives. What
 makes a breach there is the noise of one run: a few echoes in a row that
 read long while the leader brakes. Multilevel splitting goes after that.
 
-The score of a run is the running minimum of its separation margin,
-``S_k = min_{j<=k} r_true(j) - r_safe``; the run breaches when the final
-``S < 0``. Adaptive multilevel splitting (generalized AMS, Brehier,
+The score of a run is the running minimum of an importance function
+``xi`` (``--score``, :func:`~.evaluate.score_series`): ``S_k = min_{j<=k}
+xi(j)``. ``margin`` is the separation margin ``r_true - r_safe`` itself;
+``braking`` the margin left if the wingman braked once its estimate reached
+r_warn. Each is at most the margin, so a breach has ``S < 0``, and the
+estimate counts the breaches among the final runs (for ``margin`` the same
+as ``S < 0``). Adaptive multilevel splitting (generalized AMS, Brehier,
 Guyader, Lelievre et al., *Ann. Appl. Probab.* 26(6), 2016) keeps ``n``
 runs and repeats:
 
@@ -21,7 +25,7 @@ runs and repeats:
    its margin fell below ``L``, and from the end of that cycle on fresh
    noise (:meth:`wingguard.sim.world.World.reseed`, a new branch seed).
 
-At the end ``P_hat = prod_t (1 - K_t/n) * #{S < 0}/n``, unbiased for
+At the end ``P_hat = prod_t (1 - K_t/n) * #{breach}/n``, unbiased for
 P(breach) with the parameters drawn from the declared box (uniform, as
 ``--importance`` and ``--ce-levels 0``) and the noise of each run. A clone
 is a replay, not a copy of state: a run is a pure function of (scenario,
@@ -83,8 +87,8 @@ def ams(initial: list[tuple], run: Callable[[list[tuple]], list[dict]], n: int, 
         The ``n`` first runs.
     run : callable
         Runs a list of (point, seed, branches) jobs, returns rows with
-        ``rho`` (the final score), ``descent`` (list of (value, cycle) where
-        the running minimum fell) and ``ok``.
+        ``score`` (the final S), ``descent`` (list of (value, cycle) where
+        the running minimum fell), ``breached`` (implies score < 0) and ``ok``.
     n, k : int
         Runs kept, and the rank of the level (k-th largest score): at least
         k runs are killed per iteration.
@@ -101,7 +105,7 @@ def ams(initial: list[tuple], run: Callable[[list[tuple]], list[dict]], n: int, 
     -------
     dict
         ``status`` (``reached``: the level got to 0; ``budget``; ``extinct``:
-        every run tied), ``estimate`` (P(S < 0), None unless reached),
+        every run tied), ``estimate`` (P(breach), None unless reached),
         ``log_p_level`` (log of prod (1 - K_t/n)), ``level`` (the last L),
         ``levels`` (one record per iteration), ``runs``, ``rows`` (every run).
     """
@@ -111,9 +115,9 @@ def ams(initial: list[tuple], run: Callable[[list[tuple]], list[dict]], n: int, 
         raise UsageError(f"{len(bad)} runs failed (first: {bad[0]['error']}); no estimate")
     parts = list(rows)
     log_p, levels, runs, status, level = 0.0, [], len(rows), "budget", math.inf
-    snapshots = [(math.inf, 0.0, np.array([p["rho"] for p in parts]))]  # (level that made it, log_p, scores)
+    snapshots = [(math.inf, 0.0, np.array([p["score"] for p in parts]))]  # (level that made it, log_p, scores)
     while True:
-        rho = np.array([p["rho"] for p in parts])
+        rho = np.array([p["score"] for p in parts])
         L = float(np.sort(rho)[n - k])
         if L <= 0.0:
             status = "reached"
@@ -138,13 +142,12 @@ def ams(initial: list[tuple], run: Callable[[list[tuple]], list[dict]], n: int, 
         runs += K
         log_p += math.log1p(-K / n)
         level = L
-        snapshots.append((L, log_p, np.array([p["rho"] for p in parts])))
+        snapshots.append((L, log_p, np.array([p["score"] for p in parts])))
         rec = {"iteration": len(levels), "level": L, "killed": K, "log_p": log_p, "runs": runs}
         levels.append(rec)
         if on_level is not None:
             on_level(rec)
-    rho = np.array([p["rho"] for p in parts])
-    hits = int((rho < 0.0).sum())
+    hits = sum(1 for p in parts if p["breached"])
     estimate = math.exp(log_p) * hits / n if status == "reached" else (0.0 if status == "extinct" else None)
     return {"status": status, "estimate": estimate, "hits": hits, "log_p_level": log_p, "level": level,
             "levels": levels, "runs": runs, "rows": rows, "snapshots": snapshots}
@@ -179,8 +182,9 @@ def combine_replicates(values: list[float], conf: float = 0.95) -> dict:
 
 def splitting_campaign(scn: Scenario, runs: int, out: Path, *, replicates: int = 4, k: int | None = None,
                        budget: int = 2000, seed: int = 0, workers: int | None = None, scheduler: str | None = None,
-                       progress: bool = True, cmd: str = "wingguard campaign --splitting") -> dict:
-    """``replicates`` independent AMS estimates of P(breach) over the declared space, ``runs`` runs kept each."""
+                       progress: bool = True, cmd: str = "wingguard campaign --splitting", score: str = "margin") -> dict:
+    """``replicates`` independent AMS estimates of P(breach) over the declared space, ``runs`` runs kept each;
+    ``score``: the importance function (:func:`~.evaluate.score_series`)."""
     from tqdm import tqdm
 
     if scn.formation.wingmen != 1:
@@ -202,7 +206,7 @@ def splitting_campaign(scn: Scenario, runs: int, out: Path, *, replicates: int =
     bar = tqdm(total=budget * replicates, unit="run", desc=f"splitting {scn.name}", disable=not progress,
                dynamic_ncols=True)
     reps = []
-    with Evaluator(scn, workers, scheduler, progress=bar.update) as ev:
+    with Evaluator(scn, workers, scheduler, progress=bar.update, score=score) as ev:
         for rep in range(replicates):
             rng = np.random.default_rng([seed, 13, rep])
             U = rng.random((runs, ev.space.dim))
@@ -218,7 +222,7 @@ def splitting_campaign(scn: Scenario, runs: int, out: Path, *, replicates: int =
 
             def on_level(rec, rep=rep) -> None:
                 bar.set_postfix_str(f"replicate {rep + 1}/{replicates}: level {rec['level']:.3f} m, "
-                                    f"P(margin < level) ~ {math.exp(rec['log_p']):.1e}")
+                                    f"P({score} < level) ~ {math.exp(rec['log_p']):.1e}")
 
             res = ams(initial, run, runs, k, budget, rng, next_branch_seed, on_level)
             bar.update(budget - res["runs"])  # a replicate that stops early gives its remaining budget back
@@ -232,11 +236,11 @@ def splitting_campaign(scn: Scenario, runs: int, out: Path, *, replicates: int =
     else:  # some replicate ran out of budget above 0: bound P(breach) by P(margin < the highest last level)
         top = max(r["level"] for r in reps)
         comb = combine_replicates([p_below(r, top) for r in reps])
-        quantity = f"P(margin < {top:.3f} m), an upper bound on P(breach)"
+        quantity = f"P({score} score < {top:.3f} m), an upper bound on P(breach)"
     rows = [dict(r, replicate=rep["replicate"]) for rep in reps for r in rep["rows"]]
     summary = {
         "scenario": scn.name, "filter": scn.filter.name, "trigger": scn.guard.trigger, "seed": seed,
-        "method": "adaptive multilevel splitting over the runs' noise (generalized AMS)",
+        "method": "adaptive multilevel splitting over the runs' noise (generalized AMS)", "score": score,
         "space": {kk: list(v) for kk, v in scn.search.ranges.items()}, "nominal": "uniform on the declared box",
         "runs_kept": runs, "k": k, "budget_per_replicate": budget, "status": "reached" if reached else "budget",
         "quantity": quantity, "p_breach" if reached else "p_bound": comb["mean"],
@@ -250,21 +254,21 @@ def splitting_campaign(scn: Scenario, runs: int, out: Path, *, replicates: int =
     keys = list(scn.search.ranges)
     with open(out / "samples.csv.tmp", "w", newline="") as fh:
         wr = csv.writer(fh)
-        wr.writerow(["replicate", "run", "seed", "branches", *keys, "rho", "min_separation", "breached"])
+        wr.writerow(["replicate", "run", "seed", "branches", *keys, "rho", "score", "min_separation", "breached"])
         for i, r in enumerate(rows):
             br = ";".join(f"{c}:{b}" for _, c, b in r.get("branches", []))
             wr.writerow([r["replicate"], i, r["seed"], br, *[repr(r["point"][kk]) for kk in keys], r["rho"],
-                         r["min_separation"], r["breached"]])
+                         r["score"], r["min_separation"], r["breached"]])
     (out / "samples.csv.tmp").replace(out / "samples.csv")
     lo, hi = comb["ci95"]
-    _plot(reps, out / "splitting.png", scn, f"{quantity} = {comb['mean']:.2e} (95% CI {lo:.1e} to {hi:.1e}, "
+    _plot(reps, out / "splitting.png", scn, score, f"{quantity} = {comb['mean']:.2e} (95% CI {lo:.1e} to {hi:.1e}, "
           f"{len(reps)} replicates, {len(rows)} runs)")
     (out / "splitting.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 
-def _plot(reps: list[dict], path: Path, scn: Scenario, result: str) -> None:
-    """P(margin < L) against L for each replicate: the tail of the safety margin the splitting walked down."""
+def _plot(reps: list[dict], path: Path, scn: Scenario, score: str, result: str) -> None:
+    """P(S < L) against L for each replicate: the tail of the score the splitting walked down."""
     from ...report.plots import plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2), constrained_layout=True)
@@ -279,9 +283,11 @@ def _plot(reps: list[dict], path: Path, scn: Scenario, result: str) -> None:
             ax.plot([0.0], [rep["estimate"]], "o", color=line.get_color())
     ax.axvline(0.0, color="k", ls="--", lw=0.8)
     ax.set_yscale("log")
-    ax.set_xlabel("separation margin L (m): a run's min r - r_safe below L")
-    ax.set_ylabel("P(margin < L)")
-    ax.set_title(f"{scn.name} ({scn.filter.name}, {scn.guard.trigger} trigger): multilevel splitting; "
+    ax.set_xlabel("level L (m): a run's min r - r_safe below L" if score == "margin" else
+                  f"level L (m): a run's min {score} score (braking margin) below L")
+    ax.set_ylabel(f"P({score} < L)")
+    ax.set_title(f"{scn.name} ({scn.filter.name}, {scn.guard.trigger} trigger): multilevel splitting, "
+                 f"{score} score; "
                  f"dot: P(breach)\n{result}", fontsize=9)
     ax.legend(fontsize=7)
     ax.grid(True, which="both", alpha=0.3)
