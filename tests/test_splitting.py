@@ -146,14 +146,21 @@ def test_replicate_interval_is_students_t():
 def test_braking_score_by_hand():
     """paper: r_safe 10, r_warn 12, a_stop = 3.5 * 6/7 = 3 m/s^2, so a closing speed u costs u^2 / 6 m."""
     scn = load_scenario("paper")
-    d = {"r_true": np.array([14.0, 11.0, 13.0, 9.5]), "u_true": np.array([-2.0, -1.5, 1.0, 0.0]),
-         "r_hat": np.array([15.0, 10.5, np.nan, 9.0]), "mode": np.array([0, 1, 0, 1])}
-    want = [min(14.0, 12.0 - 1.0) - 4.0 / 6.0 - 10.0,  # reads 1 m long: the trigger comes at r = 11
-            11.0 - 2.25 / 6.0 - 10.0,  # evading: brakes from where it is
-            13.0 - 10.0,  # opening, no estimate yet
-            -0.5]  # a breach scores below 0
+    d = {"r_true": np.array([14.0, 11.0, 13.0, 9.5, 15.0, 13.0]),
+         "u_true": np.array([-2.0, -1.5, 1.0, 0.0, 0.0, -1.0]),
+         "r_hat": np.array([15.0, 10.5, np.nan, 9.0, 16.5, 14.0]), "mode": np.array([0, 1, 0, 1, 0, 0])}
+    want = [
+        # reads 1 m long and reaches r_warn in (15 - 12) / 2 = 1.5 s: the trigger fires ~e^-1.5 m late
+        min(14.0, 12.0 - math.exp(-1.5) * 1.0) - 4.0 / 6.0 - 10.0,
+        11.0 - 2.25 / 6.0 - 10.0,  # evading: brakes from where it is
+        12.0 - 10.0,  # opening, no estimate yet: the trigger starts at r_warn, no closing speed
+        -0.5,  # a breach scores below 0
+        2.0,  # steady formation with an estimate 1.5 m long: not closing, so the error does not count
+        min(13.0, 12.0 - math.exp(-2.0) * 1.0) - 1.0 / 6.0 - 10.0,  # 2 s to the trigger
+    ]
     assert score_series(scn, d, "braking") == pytest.approx(want, abs=1e-12)
-    assert score_series(scn, d, "margin") == pytest.approx([4.0, 1.0, 3.0, -0.5], abs=1e-12)
+    assert np.all(score_series(scn, d, "braking") <= score_series(scn, d, "margin"))
+    assert score_series(scn, d, "margin") == pytest.approx(d["r_true"] - 10.0, abs=1e-12)
     with pytest.raises(ValueError):
         score_series(scn, d, "nearest")
 

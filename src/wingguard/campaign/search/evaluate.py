@@ -56,24 +56,32 @@ def descent(r: np.ndarray, r_safe: float) -> list[tuple[float, int]]:
     return out
 
 
+ERROR_MEMORY = 1.0  # s, how long an estimate's error outlives itself in the braking score (score_series)
+
+
 def score_series(scn: Scenario, d: dict, kind: str) -> np.ndarray:
     """A run's importance function per cycle, for multilevel splitting: how close the run can still get.
 
     ``margin``: r_true - r_safe, the separation margin itself.
 
-    ``braking``: the margin the run would keep if the wingman began braking
-    at a_stop = control.evade_decel * guard.stop_share once its estimate
-    reached r_warn, closing at its current speed until then::
+    ``braking``: the margin the run would keep if the wingman braked at
+    a_stop = control.evade_decel * guard.stop_share from where its trigger
+    will fire, at its current closing speed u < 0::
 
-        min(r, r_warn - (r_hat - r)) - max(0, -u)^2 / (2 a_stop) - r_safe     (not evading)
-        r - max(0, -u)^2 / (2 a_stop) - r_safe                                (evading)
+        evading:      r - u^2 / (2 a_stop) - r_safe
+        otherwise:    min(r, r_warn - w e) - u^2 / (2 a_stop) - r_safe
 
-    An estimate that reads long (r_hat > r) delays the trigger by as much.
-    Both are at most the margin, so a breach (margin < 0 at some cycle)
-    always has a score below 0, which is what splitting needs of its score;
-    they differ in how early a run that is heading for a close approach
-    scores low: ``braking`` falls when the gap starts closing fast or the
-    estimate drifts, ``margin`` only when the gap is already small.
+    with e = r_hat - r (an estimate that reads long fires the trigger e
+    late) weighted by w = exp(-t_trig / ERROR_MEMORY), t_trig = (r_hat -
+    r_warn) / -u the time until the estimate reaches r_warn: today's error
+    matters only if the trigger is near (w = 0 when not closing, so the
+    first echoes' scatter before the track settles does not count).
+    Both scores are at most the margin, so a breach (margin < 0 at some
+    cycle) always scores below 0, which is what splitting needs; they
+    differ in how early a run heading for a close approach scores low:
+    ``braking`` as soon as the gap closes fast with an estimate reading
+    long, ``margin`` only once the gap is small, often after the outcome
+    is decided.
     """
     r = np.asarray(d["r_true"], float)
     g = scn.guard
@@ -82,10 +90,15 @@ def score_series(scn: Scenario, d: dict, kind: str) -> np.ndarray:
     if kind != "braking":
         raise ValueError(f"unknown score {kind!r}; expected one of {SCORES}")
     a_stop = scn.control.evade_decel * g.stop_share
-    close = np.maximum(0.0, -np.asarray(d["u_true"], float)) ** 2 / (2.0 * a_stop)
-    trig = np.fmin(r, g.r_warn - (np.asarray(d["r_hat"], float) - r))  # fmin: no estimate yet -> r
+    closing = np.maximum(0.0, -np.asarray(d["u_true"], float))
+    r_hat = np.asarray(d["r_hat"], float)
+    e = np.nan_to_num(r_hat - r)  # no estimate yet: no error counted
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_trig = np.maximum(0.0, np.nan_to_num(r_hat - g.r_warn)) / closing
+        w = np.where(closing > 0.0, np.exp(-t_trig / ERROR_MEMORY), 0.0)
     evading = np.asarray(d["mode"]).astype(int) == int(Mode.EVADE)
-    return np.where(evading, r, trig) - close - g.r_safe
+    start = np.where(evading, r, np.minimum(r, g.r_warn - w * e))
+    return start - closing**2 / (2.0 * a_stop) - g.r_safe
 
 
 def branched(row: dict, cycle: int, branch_seed: int) -> tuple:
