@@ -226,7 +226,7 @@ def test_splitting_campaign_end_to_end(tmp_path):
     clones = [r for r in rows if r["branches"]]
     assert clones
     r = clones[-1]  # a clone replays from what samples.csv records
-    branches = [(1, int(c), int(b)) for c, b in (x.split(":") for x in r["branches"].split(";"))]
+    branches = [(1, int(c), int(b)) for c, b in (x.split(":") for x in r["branches"].split())]
     rec = run_closed_loop(_at(load_scenario(str(path)), float(r["leader.decel"])), int(r["seed"]),
                           branches=branches)
     assert float(rec.data["r_true"].min()) == pytest.approx(float(r["min_separation"]), abs=0)

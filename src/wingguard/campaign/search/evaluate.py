@@ -23,7 +23,7 @@ from ...sim.summary import summarize
 from ...types import Mode
 from .robustness import SCORES, robustness
 
-__all__ = ["SCORES", "Space", "branched", "descent", "evaluate_batch", "Evaluator", "score_series"]
+__all__ = ["SCORES", "Space", "branch_spec", "branched", "descent", "evaluate_batch", "Evaluator", "score_series"]
 
 
 class Space:
@@ -99,6 +99,11 @@ def score_series(scn: Scenario, d: dict, kind: str) -> np.ndarray:
     evading = np.asarray(d["mode"]).astype(int) == int(Mode.EVADE)
     start = np.where(evading, r, np.minimum(r, g.r_warn - w * e))
     return start - closing**2 / (2.0 * a_stop) - g.r_safe
+
+
+def branch_spec(branches) -> str:
+    """Branch points as ``wingguard run --branch`` takes them: 'CYCLE:SEED' joined by spaces."""
+    return " ".join(f"{int(c)}:{int(b)}" for _, c, b in branches)
 
 
 def branched(row: dict, cycle: int, branch_seed: int) -> tuple:

@@ -27,9 +27,9 @@ import numpy as np
 
 from ...config import Scenario, apply_search_point
 from ...errors import UsageError
-from .evaluate import Evaluator, branched
+from .evaluate import Evaluator, branch_spec, branched
 
-__all__ = ["branch_spec", "falsify", "scenario_toml", "write_worst"]
+__all__ = ["falsify", "scenario_toml", "write_worst"]
 
 OUTPUTS = ("falsify.json", "evaluations.csv", "worst.toml", "robustness.png")  # written into --out: all it accepts there
 
@@ -112,11 +112,6 @@ def _plot(rows: list[dict], r_safe_hit: int | None, path: Path, title: str) -> N
     ax.legend(fontsize=8)
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def branch_spec(branches) -> str:
-    """Branch points as ``wingguard run --branch`` takes them: 'CYCLE:SEED' joined by spaces."""
-    return " ".join(f"{int(c)}:{int(b)}" for _, c, b in branches)
 
 
 def _branch_of(inc: dict, lead: int, branch_seed: int) -> tuple:

@@ -54,7 +54,7 @@ from scipy import stats
 
 from ...config import Scenario
 from ...errors import UsageError
-from .evaluate import Evaluator, branched
+from .evaluate import Evaluator, branch_spec, branched
 
 __all__ = ["ams", "clone_job", "combine_replicates", "p_below", "splitting_campaign"]
 
@@ -256,8 +256,7 @@ def splitting_campaign(scn: Scenario, runs: int, out: Path, *, replicates: int =
         wr = csv.writer(fh)
         wr.writerow(["replicate", "run", "seed", "branches", *keys, "rho", "score", "min_separation", "breached"])
         for i, r in enumerate(rows):
-            br = ";".join(f"{c}:{b}" for _, c, b in r.get("branches", []))
-            wr.writerow([r["replicate"], i, r["seed"], br, *[repr(r["point"][kk]) for kk in keys], r["rho"],
+            wr.writerow([r["replicate"], i, r["seed"], branch_spec(r.get("branches", [])), *[repr(r["point"][kk]) for kk in keys], r["rho"],
                          r["score"], r["min_separation"], r["breached"]])
     (out / "samples.csv.tmp").replace(out / "samples.csv")
     lo, hi = comb["ci95"]
