@@ -232,6 +232,23 @@ def test_splitting_campaign_end_to_end(tmp_path):
     assert float(rec.data["r_true"].min()) == pytest.approx(float(r["min_separation"]), abs=0)
 
 
+def test_splitting_without_a_search_table_varies_only_the_noise(tmp_path):
+    scn = load_scenario("paper").with_overrides(duration=15.0)
+    path = tmp_path / "plain.toml"
+    path.write_text(scenario_toml(scn))  # no [search] table
+    out = tmp_path / "noise"
+    assert main(["campaign", str(path), "--splitting", "--runs", "10", "--replicates", "2", "--budget", "25",
+                 "--workers", "1", "--seed", "2", "--out", str(out)]) == 0
+    s = json.loads((out / "splitting.json").read_text())
+    assert s["space"] == {} and "noise only" in s["nominal"]
+    rows = list(csv.DictReader((out / "samples.csv").open()))
+    assert len({r["seed"] for r in rows if not r["branches"]}) == 20  # 2 x 10 first runs, each its own seed
+    r = next(r for r in rows if r["branches"])  # a clone of the scenario as written replays
+    branches = [(1, int(c), int(b)) for c, b in (x.split(":") for x in r["branches"].split())]
+    rec = run_closed_loop(load_scenario(str(path)), int(r["seed"]), branches=branches)
+    assert float(rec.data["r_true"].min()) == pytest.approx(float(r["min_separation"]), abs=0)
+
+
 def _at(scn, decel):
     from wingguard.config import apply_search_point
 

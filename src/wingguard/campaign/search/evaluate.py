@@ -29,11 +29,14 @@ __all__ = ["SCORES", "Space", "branch_spec", "branched", "descent", "evaluate_ba
 class Space:
     """The declared box of a ``[search]`` table and its map from the unit cube."""
 
-    def __init__(self, search: SearchConfig) -> None:
-        self.keys = list(search.ranges)
-        self.lo = np.array([search.ranges[k][0] for k in self.keys], float)
-        self.hi = np.array([search.ranges[k][1] for k in self.keys], float)
-        self.evasion_limit = search.evasion_limit
+    def __init__(self, search: SearchConfig | None) -> None:
+        """``None``: no [search] table, an empty space (the scenario's own point; only the noise varies)."""
+        ranges = search.ranges if search is not None else {}
+        self.keys = list(ranges)
+        self.lo = np.array([ranges[k][0] for k in self.keys], float)
+        self.hi = np.array([ranges[k][1] for k in self.keys], float)
+        self.evasion_limit = search.evasion_limit if search is not None else \
+            SearchConfig.model_fields["evasion_limit"].default
 
     @property
     def dim(self) -> int:
@@ -163,8 +166,8 @@ class Evaluator:
     """
 
     def __init__(self, scn: Scenario, workers: int | None = None, scheduler: str | None = None,
-                 progress=None, score: str = "margin") -> None:
-        if scn.search is None:
+                 progress=None, score: str = "margin", need_space: bool = True) -> None:
+        if need_space and scn.search is None:
             raise UsageError(f"{scn.name}: the scenario has no [search] table (see docs/campaign.md)")
         self.scn = scn
         self.space = Space(scn.search)

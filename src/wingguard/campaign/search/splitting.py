@@ -27,7 +27,9 @@ runs and repeats:
 
 At the end ``P_hat = prod_t (1 - K_t/n) * #{breach}/n``, unbiased for
 P(breach) with the parameters drawn from the declared box (uniform, as
-``--importance`` and ``--ce-levels 0``) and the noise of each run. A clone
+``--importance`` and ``--ce-levels 0``) and the noise of each run; for a
+scenario without a ``[search]`` table, P(breach) of the scenario as written
+(only the noise varies: a conditional probability at one point). A clone
 is a replay, not a copy of state: a run is a pure function of (scenario,
 point, seed, branch points), so every run stays reproducible
 (``samples.csv`` records them all).
@@ -190,8 +192,7 @@ def splitting_campaign(scn: Scenario, runs: int, out: Path, *, replicates: int =
     if scn.formation.wingmen != 1:
         raise UsageError(f"--splitting: {scn.name} has formation.wingmen = {scn.formation.wingmen}; "
                          "splitting runs a pair (formation.wingmen = 1)")
-    if scn.search is None:
-        raise UsageError(f"{scn.name}: no [search] table, nothing to sample (see docs/campaign.md)")
+    ranges = scn.search.ranges if scn.search is not None else {}  # none: P(breach) of the scenario as written
     k = max(1, runs // 10) if k is None else k
     if not 1 <= k < runs:
         raise UsageError(f"--split-k must be in 1..{runs - 1} (below --runs), got {k}")
@@ -206,7 +207,7 @@ def splitting_campaign(scn: Scenario, runs: int, out: Path, *, replicates: int =
     bar = tqdm(total=budget * replicates, unit="run", desc=f"splitting {scn.name}", disable=not progress,
                dynamic_ncols=True)
     reps = []
-    with Evaluator(scn, workers, scheduler, progress=bar.update, score=score) as ev:
+    with Evaluator(scn, workers, scheduler, progress=bar.update, score=score, need_space=False) as ev:
         for rep in range(replicates):
             rng = np.random.default_rng([seed, 13, rep])
             U = rng.random((runs, ev.space.dim))
@@ -241,7 +242,8 @@ def splitting_campaign(scn: Scenario, runs: int, out: Path, *, replicates: int =
     summary = {
         "scenario": scn.name, "filter": scn.filter.name, "trigger": scn.guard.trigger, "seed": seed,
         "method": "adaptive multilevel splitting over the runs' noise (generalized AMS)", "score": score,
-        "space": {kk: list(v) for kk, v in scn.search.ranges.items()}, "nominal": "uniform on the declared box",
+        "space": {kk: list(v) for kk, v in ranges.items()},
+        "nominal": "uniform on the declared box" if ranges else "the scenario as written (no [search]): noise only",
         "runs_kept": runs, "k": k, "budget_per_replicate": budget, "status": "reached" if reached else "budget",
         "quantity": quantity, "p_breach" if reached else "p_bound": comb["mean"],
         "std_error": comb["std_error"], "ci95": comb["ci95"], "interval":
@@ -251,7 +253,7 @@ def splitting_campaign(scn: Scenario, runs: int, out: Path, *, replicates: int =
         "replicates": [{kk: v for kk, v in r.items() if kk not in ("rows", "snapshots")} for r in reps],
         "elapsed_s": round(time.perf_counter() - t0, 1), "command": cmd,
     }
-    keys = list(scn.search.ranges)
+    keys = list(ranges)
     with open(out / "samples.csv.tmp", "w", newline="") as fh:
         wr = csv.writer(fh)
         wr.writerow(["replicate", "run", "seed", "branches", *keys, "rho", "score", "min_separation", "breached"])
