@@ -114,6 +114,18 @@ def test_ams_with_a_score_below_the_margin_counts_breaches_and_stays_unbiased():
     assert by_score.mean() > truth + 3.5 * by_score.std(ddof=1) / math.sqrt(len(by_score))
 
 
+def test_lineages_count_the_first_runs_the_kept_ones_descend_from():
+    # a clone keeps its parent's run seed and every first run has its own, so the lineages left are the
+    # distinct seeds among the kept runs
+    for rep in range(5):
+        r = _toy_ams(rep)
+        assert len(r["kept"]) == 40
+        assert r["lineages"] == len({p["seed"] for p in r["kept"]})
+        assert 1 <= r["lineages"] < 40  # levels were passed, so some first runs left no descendant
+    untouched = _toy_ams(0, budget=40)  # no budget for a single clone
+    assert untouched["lineages"] == 40 and not untouched["levels"]
+
+
 def test_ams_stops_on_its_budget_with_a_bound_not_an_estimate():
     r = _toy_ams(0, n=40, k=4, budget=80)
     assert r["status"] == "budget" and r["estimate"] is None and r["level"] > 0
@@ -209,7 +221,7 @@ def test_a_chain_branches_too():
 # --- the campaign --------------------------------------------------------------------------------------
 
 
-def test_splitting_campaign_end_to_end(tmp_path):
+def test_splitting_campaign_end_to_end(tmp_path, capsys):
     scn = load_scenario("paper").with_overrides(duration=25.0, **{"filter.name": "akf", "guard.trigger": "threshold"})
     path = tmp_path / "short.toml"
     path.write_text(scenario_toml(scn) + '\n[search.ranges]\n"leader.decel" = [1.5, 3.0]\n')
@@ -219,6 +231,11 @@ def test_splitting_campaign_end_to_end(tmp_path):
     s = json.loads((out / "splitting.json").read_text())
     rows = list(csv.DictReader((out / "samples.csv").open()))
     assert s["score"] == "braking"
+    printed = capsys.readouterr().out
+    for r in s["replicates"]:
+        assert f"{r['lineages']} of 10 lineages left" in printed
+    assert all(1 <= r["lineages"] <= 10 for r in s["replicates"])
+    assert {r["lineage"] for r in rows} <= {str(i) for i in range(10)}
     assert all(float(r["score"]) <= float(r["rho"]) for r in rows)  # the braking margin never exceeds the margin
     assert len(rows) == s["runs_total"] == sum(r["runs"] for r in s["replicates"])
     assert all(r["runs"] <= 30 for r in s["replicates"]) and s["k"] == 1

@@ -129,6 +129,9 @@ def _cmd_importance(args, scn) -> int:
     return 0
 
 
+FEW_LINEAGES = 0.05  # --splitting warns when a replicate's final runs descend from fewer of its first runs
+
+
 def _cmd_splitting(args, scn) -> int:
     from .search.splitting import splitting_campaign
 
@@ -149,7 +152,13 @@ def _cmd_splitting(args, scn) -> int:
     for r in s["replicates"]:
         est = f"P(breach) = {r['estimate']:.3e}" if r["estimate"] is not None else \
             f"stopped at level {r['level']:.3f} m, P({s['score']} < level) = {math.exp(r['log_p_level']):.3e}"
-        print(f"  replicate {r['replicate'] + 1}: {r['status']}, {r['runs']} runs, {len(r['levels'])} levels; {est}")
+        print(f"  replicate {r['replicate'] + 1}: {r['status']}, {r['runs']} runs, {len(r['levels'])} levels, "
+              f"{r['lineages']} of {s['runs_kept']} lineages left; {est}")
+    few = [r["replicate"] + 1 for r in s["replicates"] if r["lineages"] < FEW_LINEAGES * s["runs_kept"]]
+    if few:
+        print(f"warning: replicate{'s' if len(few) > 1 else ''} {', '.join(map(str, few))} ended with its kept runs "
+              f"descended from fewer than {FEW_LINEAGES:.0%} of its first runs: the estimate rests on a few "
+              "histories and the interval is not to be trusted (try --score braking, more --runs; docs/campaign.md)")
     value = s.get("p_breach", s.get("p_bound"))
     print(f"{s['quantity']} = {value:.3e} (95% CI {lo:.3e}..{hi:.3e}, {s['interval']}); "
           f"{s['breaching_runs']} breaching runs of {s['runs_total']}; min separation {s['min_separation']:.3f} m")

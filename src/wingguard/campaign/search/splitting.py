@@ -47,6 +47,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import textwrap
 import time
 from pathlib import Path
 from typing import Callable
@@ -109,13 +110,18 @@ def ams(initial: list[tuple], run: Callable[[list[tuple]], list[dict]], n: int, 
         ``status`` (``reached``: the level got to 0; ``budget``; ``extinct``:
         every run tied), ``estimate`` (P(breach), None unless reached),
         ``log_p_level`` (log of prod (1 - K_t/n)), ``level`` (the last L),
-        ``levels`` (one record per iteration), ``runs``, ``rows`` (every run).
+        ``lineages`` (how many of the first n runs the final n descend from:
+        a handful means the estimate rests on a few histories and its
+        spread over replicates is not to be trusted),
+        ``levels`` (one record per iteration), ``runs``, ``rows`` (every run), ``kept`` (the final n).
     """
     rows = run(initial)
     bad = [r for r in rows if not r["ok"]]
     if bad:
         raise UsageError(f"{len(bad)} runs failed (first: {bad[0]['error']}); no estimate")
     parts = list(rows)
+    for i, p in enumerate(parts):
+        p["root"] = i  # the first run a kept run descends from (its lineage)
     log_p, levels, runs, status, level = 0.0, [], len(rows), "budget", math.inf
     snapshots = [(math.inf, 0.0, np.array([p["score"] for p in parts]))]  # (level that made it, log_p, scores)
     while True:
@@ -138,7 +144,8 @@ def ams(initial: list[tuple], run: Callable[[list[tuple]], list[dict]], n: int, 
         bad = [r for r in new if not r["ok"]]
         if bad:
             raise UsageError(f"{len(bad)} clone runs failed (first: {bad[0]['error']}); no estimate")
-        for slot, r in zip(killed, new):
+        for slot, j, r in zip(killed, picks, new):
+            r["root"] = parts[j]["root"]
             parts[slot] = r
         rows.extend(new)
         runs += K
@@ -151,7 +158,9 @@ def ams(initial: list[tuple], run: Callable[[list[tuple]], list[dict]], n: int, 
             on_level(rec)
     hits = sum(1 for p in parts if p["breached"])
     estimate = math.exp(log_p) * hits / n if status == "reached" else (0.0 if status == "extinct" else None)
+    lineages = len({p["root"] for p in parts})
     return {"status": status, "estimate": estimate, "hits": hits, "log_p_level": log_p, "level": level,
+            "lineages": lineages, "kept": parts,
             "levels": levels, "runs": runs, "rows": rows, "snapshots": snapshots}
 
 
@@ -250,15 +259,16 @@ def splitting_campaign(scn: Scenario, runs: int, out: Path, *, replicates: int =
         f"Student-t over {len(reps)} independent replicates", "runs_total": len(rows),
         "breaching_runs": sum(1 for r in rows if r["breached"]),
         "min_separation": min(r["min_separation"] for r in rows),
-        "replicates": [{kk: v for kk, v in r.items() if kk not in ("rows", "snapshots")} for r in reps],
+        "replicates": [{kk: v for kk, v in r.items() if kk not in ("rows", "snapshots", "kept")} for r in reps],
         "elapsed_s": round(time.perf_counter() - t0, 1), "command": cmd,
     }
     keys = list(ranges)
     with open(out / "samples.csv.tmp", "w", newline="") as fh:
         wr = csv.writer(fh)
-        wr.writerow(["replicate", "run", "seed", "branches", *keys, "rho", "score", "min_separation", "breached"])
+        wr.writerow(["replicate", "run", "lineage", "seed", "branches", *keys, "rho", "score", "min_separation",
+                     "breached"])
         for i, r in enumerate(rows):
-            wr.writerow([r["replicate"], i, r["seed"], branch_spec(r.get("branches", [])), *[repr(r["point"][kk]) for kk in keys], r["rho"],
+            wr.writerow([r["replicate"], i, r["root"], r["seed"], branch_spec(r.get("branches", [])), *[repr(r["point"][kk]) for kk in keys], r["rho"],
                          r["score"], r["min_separation"], r["breached"]])
     (out / "samples.csv.tmp").replace(out / "samples.csv")
     lo, hi = comb["ci95"]
@@ -279,7 +289,8 @@ def _plot(reps: list[dict], path: Path, scn: Scenario, score: str, result: str) 
         ys = np.linspace(lo, hi, 400)
         ps = np.array([p_below(rep, y) for y in ys])
         line, = ax.plot(ys, np.where(ps > 0, ps, np.nan), lw=1.2,
-                        label=f"replicate {rep['replicate'] + 1}: {rep['status']}, {rep['runs']} runs")
+                        label=f"replicate {rep['replicate'] + 1}: {rep['status']}, {rep['runs']} runs, "
+                              f"{rep['lineages']} lineage{'s' if rep['lineages'] != 1 else ''}")
         if rep["status"] == "reached" and rep["estimate"]:
             ax.plot([0.0], [rep["estimate"]], "o", color=line.get_color())
     ax.axvline(0.0, color="k", ls="--", lw=0.8)
@@ -288,8 +299,7 @@ def _plot(reps: list[dict], path: Path, scn: Scenario, score: str, result: str) 
                   f"level L (m): a run's min {score} score (braking margin) below L")
     ax.set_ylabel(f"P({score} < L)")
     ax.set_title(f"{scn.name} ({scn.filter.name}, {scn.guard.trigger} trigger): multilevel splitting, "
-                 f"{score} score; "
-                 f"dot: P(breach)\n{result}", fontsize=9)
+                 f"{score} score; dot: P(breach)\n" + "\n".join(textwrap.wrap(result, 90)), fontsize=9)
     ax.legend(fontsize=7)
     ax.grid(True, which="both", alpha=0.3)
     fig.savefig(path, dpi=110)
