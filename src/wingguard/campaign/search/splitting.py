@@ -299,7 +299,7 @@ def _plot(reps: list[dict], path: Path, scn: Scenario, score: str, result: str) 
                   f"level L (m): a run's min {score} score (braking margin) below L")
     ax.set_ylabel(f"P({score} < L)")
     ax.set_title(f"{scn.name} ({scn.filter.name}, {scn.guard.trigger} trigger): multilevel splitting, "
-                 f"{score} score; dot: P(breach)\n" + "\n".join(textwrap.wrap(result, 90)), fontsize=9)
+                 f"{score} score; dot: P(breach)\n" + "\n".join(textwrap.wrap(result, 75)), fontsize=9)
     ax.legend(fontsize=7)
     ax.grid(True, which="both", alpha=0.3)
     fig.savefig(path, dpi=110)
