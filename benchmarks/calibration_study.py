@@ -55,7 +55,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _machine import cpu_model  # noqa: E402
 
 from _scenarios import SCENARIOS  # noqa: E402 (benchmarks/ is on the path when a benchmark runs)
-ROWS = ("akf", "akf-radio")
+ROWS = ("akf", "akf-radio", "akf-radio-tobit")
 # variant name -> scenario overrides
 VARIANTS: dict[str, dict] = {
     "base": {},
@@ -83,6 +83,12 @@ VARIANTS: dict[str, dict] = {
                     "filter.input_split": True, "filter.censor": True},
     "split-tobit-sv001": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.001, "filter.leader_accel": "zoh-turn",
                           "filter.input_split": True, "filter.censor": True},
+    # docs/akf.md section 10.5: split-tobit-sv001 + the own period-mean input + the input-jump noise, Q re-chosen
+    "own-jump": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.001, "filter.leader_accel": "zoh-turn",
+                 "filter.input_split": True, "filter.censor": True, "filter.own_accel": "period-mean",
+                 "filter.input_jump": 2.0, "filter.radio_s_min": 0.02, "filter.radio_q_max": 2.0},
+    "own": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.001, "filter.leader_accel": "zoh-turn",
+            "filter.input_split": True, "filter.censor": True, "filter.own_accel": "period-mean"},
     "walk-b-tobit": {"filter.speed_var_model": "bearing", "filter.speed_var": 0.0008, "filter.leader_accel": "zoh-turn",
                      "filter.input_split": True, "filter.range_walk": 3e-5, "filter.radio_s_min": 0.01,
                      "filter.radio_q_max": 10.0, "filter.censor": True},

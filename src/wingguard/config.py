@@ -271,6 +271,13 @@ class FilterConfig(_Section):
     speed_var_model: Literal["fixed", "bearing"] = "fixed"
     input_var: NonNegFloat = 0.0  # (m/s^2)^2, white error of the known input c: adds input_var G G' to Q (radio rows)
     range_walk: NonNegFloat = 0.0  # m^2 per step added to Q_rr, unscaled (radio rows): the correlated speed error's cost
+    # the wingman's own term of the c the filter propagates with: its acceleration at the trigger (the shipped c),
+    # or its mean over the period under the wheel targets set after the filter step ("period-mean"; set at the
+    # step, applied at the next one's prediction; firmware/aids.py: own_mean_accel; docs/akf.md section 10.5)
+    own_accel: Literal["trigger", "period-mean"] = "trigger"
+    # the held input's error grows with its change: kappa (c_k - c_{k-1})^2 G G' added to the step's Q (radio rows;
+    # 0: none): a leader that starts or ends a ramp makes the c held over that period wrong (docs/akf.md section 10.5)
+    input_jump: NonNegFloat = 0.0
     # an echo timeout as the censored measurement "r > reach" (Tobit update, estimation/kf.py, and the
     # 8051's wg_akf.c); off unless a scenario sets it (paper does: docs/akf.md section 9)
     censor: bool = False

@@ -150,6 +150,13 @@ class KalmanFilter:
         Variance added to r each step, m^2, unscaled by q_scale (0: none):
         what integrating a speed measurement whose error is correlated over
         seconds costs the range, which a white R_u does not say.
+    input_jump : float
+        kappa (used if ``use_input``): the prediction over the period just
+        ended adds kappa (c_k - c_{k-1})^2 G G^T to its Q, unscaled, where
+        c_{k-1} is the input it propagates with and c_k the one given now
+        (0: none). A held input is wrong when the acceleration changes
+        within the period (a leader that starts or ends a ramp), and its
+        change is what the filter can see of that (docs/akf.md section 10.5).
     """
 
     name = "kf"
@@ -171,6 +178,7 @@ class KalmanFilter:
         censor_dropout: float = 0.02,
         input_var: float = 0.0,
         range_walk: float = 0.0,
+        input_jump: float = 0.0,
     ) -> None:
         Q = np.asarray(Q, dtype=float)
         if Q.shape != (3, 3):
@@ -184,6 +192,7 @@ class KalmanFilter:
         h, T, v = self.h, self.T, (float(input_var) if use_input else 0.0)
         # input_var G G' + range_walk e0 e0': the unscaled floor of Q_k
         self.Q_input = (v * h * h + float(range_walk), v * h * T, 0.0, v * T * T, 0.0, 0.0)
+        self.input_jump = float(input_jump) if use_input else 0.0
         self.gate = math.inf if gate_prob is None else gate_threshold(gate_prob)
         self.max_rejects = int(max_rejects)
         self.use_input = use_input
@@ -277,6 +286,15 @@ class KalmanFilter:
             self._after_update(True)
             return
         self.predict(self.c)  # the known acceleration held over the last period
+        if self.input_jump:
+            # the held input's error, kappa (c_k - c_{k-1})^2, enters like c itself, through G = [T^2/2, T, 0]
+            d = c - self.c
+            v = self.input_jump * d * d
+            T, h = self.T, self.h
+            P = self.P
+            P[0] += v * h * h
+            P[1] += v * h * T
+            P[3] += v * T * T
         self.c = c
         updated = False
         if z is not None:

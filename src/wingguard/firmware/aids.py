@@ -26,7 +26,7 @@ import math
 
 from ..types import LeaderState
 
-__all__ = ["radio_aids", "radio_range", "refer_to_trigger", "own_motion", "exp_lag", "lag_decay", "LeaderLag", "speed_variance"]
+__all__ = ["radio_aids", "radio_range", "refer_to_trigger", "own_motion", "own_mean_accel", "exp_lag", "lag_decay", "LeaderLag", "speed_variance"]
 
 
 def radio_aids(leader: LeaderState | None, age: float, own_heading: float, own_x: float, own_y: float,
@@ -167,6 +167,28 @@ def own_motion(v_read: float, cmd: float, delay: float, tau: float, a_max: float
     e = (v_read - cmd) * exp_lag(delay / tau)
     a = -e / tau
     return cmd + e, (a_max if a > a_max else (-a_max if a < -a_max else a))
+
+
+def own_mean_accel(v_t: float, v_read: float, cmd: float, delay: float, T: float, tau: float,
+                   a_max: float) -> float:
+    r"""The wingman's mean forward acceleration (m/s^2) over the period [t_k, t_k + T] that follows a trigger.
+
+    The mean wheel speed is ``v_t`` at the trigger (:func:`own_motion`) and ``v_read`` at the read
+    ``delay`` s later, where the new mean target ``cmd`` starts to act; from there it follows the
+    first-order lag for the rest of the period, so
+
+    .. math::
+
+        \bar a = \frac{(v_{read} - v_t) + (cmd - v_{read})(1 - e^{-(T - \delta)/\tau})}{T}
+
+    clipped to +-a_max. This is the own share of the acceleration the filter's prediction holds over
+    the period (``filter.own_accel = "period-mean"``); the wheel targets step once per period, so the
+    acceleration at the trigger (the truth the benchmark logs, and :func:`own_motion`'s) is the
+    bottom of a sawtooth whose mean this is. The targets are set after the filter step, so the
+    firmware computes it then and the filter uses it at the next step's prediction.
+    """
+    a = ((v_read - v_t) + (cmd - v_read) * (1.0 - lag_decay(T - delay, tau))) / T
+    return a_max if a > a_max else (-a_max if a < -a_max else a)
 
 
 def lag_decay(dt: float, tau: float) -> float:

@@ -31,7 +31,7 @@ from ..radio.link import WingmanRadio
 from ..radio.payload import PayloadError, encode_payload
 from ..radio.xbee import node_address
 from ..types import LeaderState, Mode
-from .aids import LeaderLag, LeaderZOH, own_motion, radio_aids, radio_range, refer_to_trigger, speed_variance
+from .aids import LeaderLag, LeaderZOH, own_mean_accel, own_motion, radio_aids, radio_range, refer_to_trigger, speed_variance
 from .ports import Clock, Motors, Navigation, RadioPort, RangeSensor
 
 __all__ = ["WingmanFirmware", "CycleLog", "InLoopFilterError", "INTENT_CODES"]
@@ -113,6 +113,10 @@ class WingmanFirmware:
         self._lead = ((LeaderZOH(scn.robot.wheel_tau, scn.period) if mode == "zoh-turn"
                        else LeaderLag(scn.robot.wheel_tau, turn=mode == "lagged-turn")) if mode != "command" else None)
         self._split = scn.filter.input_split and mode == "zoh-turn"
+        # filter.own_accel = "period-mean": once the wheel targets are set, the filter's held c gets the own mean
+        # acceleration over the coming period under them (aids.own_mean_accel); a-hat keeps the one at the trigger
+        self._own_mean = scn.filter.own_accel == "period-mean"
+        self._own_args = None
         # filter.speed_var_model = "bearing": the speed's variance grows with the transverse relative speed
         self._bearing = scn.filter.speed_var_model == "bearing"
         self._speed_var = scn.filter.speed_var
@@ -261,7 +265,7 @@ class WingmanFirmware:
         cmd_l, cmd_r = self.cmd
         v_own, a_own = own_motion(0.5 * (vl + vr), 0.5 * (cmd_l + cmd_r), tof, self._tau, self._a_max)
         r_aid = r_prev if r_prev == r_prev else (z or 0.0)
-        if self._lead is None and not self._bearing:  # the shipped aids
+        if self._lead is None and not self._bearing and not self._own_mean:  # the shipped aids
             c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout)
             c_out = None
         else:
@@ -327,6 +331,11 @@ class WingmanFirmware:
         # 6. motor duty
         self.motors.set_duty(d_l, d_r)
         self.cmd = (v_l, v_r)
+        if self._own_mean and f.initialized and getattr(f, "use_input", False):
+            # the c the filter holds over the coming period, with the own mean acceleration under the new targets
+            leader_, age_, v_t, r_aid_, lead_ = self._own_args
+            a_mean = own_mean_accel(v_t, v_own, 0.5 * (v_l + v_r), tof, self.T, self._tau, self._a_max)
+            f.c = radio_aids(leader_, age_, heading, x, y, v_t, a_mean, r_aid_, self.aid_timeout, lead_)[0]
         if self.broadcasts:  # 7. own state and intent for the follower
             self._broadcast(t + tof, x, y, heading, v_own, v, mode)
         compute = self.clock.perf() - t0
@@ -352,6 +361,10 @@ class WingmanFirmware:
                 f.R_u = speed_variance(self._speed_var, self._pos_var, vt, r_aid)
         else:
             c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout, lead)
+        if self._own_mean:
+            if c_out is None:
+                c_out = c  # a-hat with the own acceleration at the trigger; the held c is replaced after the command
+            self._own_args = (leader, age, v_own, r_aid, lead)
         return c, zu, c_out
 
     def _xtalk_range(self, rho: float, stamp: float, t: float) -> float:

@@ -20,7 +20,7 @@ import numpy as np
 from ..acoustics import range_from_echo
 from ..firmware import aids as _aids
 from ..config import Scenario
-from ..firmware.aids import LeaderLag, LeaderZOH, own_motion, radio_aids, refer_to_trigger, speed_variance
+from ..firmware.aids import LeaderLag, LeaderZOH, own_mean_accel, own_motion, radio_aids, refer_to_trigger, speed_variance
 from ..radio.link import WingmanRadio
 from .kinematic import StationKeeper
 from .world import World
@@ -72,7 +72,8 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
     mode = scn.filter.leader_accel
     lag = (LeaderZOH(tau, T) if mode == "zoh-turn" else LeaderLag(tau, turn=mode == "lagged-turn")) if mode != "command" else None
     split = scn.filter.input_split and mode == "zoh-turn"
-    c_out = np.full(n, math.nan) if split else None
+    own_mean = scn.filter.own_accel == "period-mean"
+    c_out = np.full(n, math.nan) if (split or own_mean) else None
     bearing = scn.filter.speed_var_model == "bearing"
     pos_var = scn.radio.position_noise_std ** 2 + scn.robot.position_noise_std ** 2  # m^2, the two fixes of the bearing
     zu_var = np.full(n, math.nan) if bearing else None
@@ -100,11 +101,14 @@ def generate_stream(scn: Scenario, seed: int) -> Stream:
         px, py = world.position()
         hd = world.heading()
         r_aid = z if z is not None else scn.desired_separation
-        c, zu = radio_aids(last, age, hd, px, py, v_own, a_own, r_aid, scn.filter.aid_timeout,
+        # filter.own_accel = "period-mean": the filter propagates with the own mean acceleration under the new
+        # targets (the firmware knows it once it has set them; the filter uses it at the next prediction)
+        a_prop = own_mean_accel(v_own, 0.5 * (vl + vr), cmd, 0.0, T, tau, a_max) if own_mean else a_own
+        c, zu = radio_aids(last, age, hd, px, py, v_own, a_prop, r_aid, scn.filter.aid_timeout,
                            **({} if lead is None else {"lead": lead}))
-        if split:
+        if split or own_mean:
             c_out[k] = _aids.radio_aids(last, age, hd, px, py, v_own, a_own, r_aid, scn.filter.aid_timeout,
-                                        lead_now if lead is not None else None)[0]
+                                        (lead_now if split else lead) if lead is not None else None)[0]
         if bearing:
             vt = _aids.radio_aids(last, age, hd, px, py, v_own, a_own, r_aid, scn.filter.aid_timeout, lead, True)[2]
             zu_var[k] = speed_variance(scn.filter.speed_var, pos_var, vt, r_aid)
