@@ -101,6 +101,9 @@ GRIDS = {
     "akf-radio": {"filter.speed_var": (0.0008, 0.001, 0.0013), "filter.radio_s_min": (0.01, 0.03),
                   "filter.radio_q_max": (5.0, 10.0)},
     "akf": {"filter.s_min": (0.003, 0.01), "filter.s_max": (1.0, 3.0), "filter.rise": (10.0, 30.0)},
+    # docs/akf.md section 10.5 (--grid akf-radio-own --grid-base own --train 1000-1099)
+    "akf-radio-own": {"filter.input_jump": (1.0, 2.0, 4.0), "filter.radio_s_min": (0.005, 0.01, 0.02),
+                      "filter.radio_q_max": (1.0, 2.0, 5.0)},
 }
 WARMUP = 2.0  # s, as wingguard filters
 LO1, HI1 = stats.chi2.ppf(0.025, 3), stats.chi2.ppf(0.975, 3)
@@ -250,6 +253,65 @@ def diagnose(seeds: list[int]) -> None:
     print("  zu - u autocorrelation, lags 0..10 periods:", " ".join(f"{v:.2f}" for v in ac / ac[0]))
 
 
+def _decompose_job(args):
+    path, overrides, seed, row = args
+    scn = load_scenario(path).with_overrides(**overrides)
+    s = generate_stream(scn, seed)
+    tr = run_estimator(make_estimator(row, scn), s)
+    e = np.column_stack([s.r, s.u, s.a]) - tr.x
+    var = np.stack([tr.P[:, i, i] for i in range(3)], axis=1)
+    return nees(tr, s), e * e / var, s.maneuver, s.T
+
+
+def decompose(scen: str, variants: list[str], seeds: list[int], row: str, workers: int) -> dict:
+    """Where the mean NEES leaves the band: per phase, the share of steps in / below / above it and the
+    mean e^2/sigma^2 of r, u, a (over runs and the phase's steps).
+
+    Phases: start-up (t < 2 s), transitions (the 1.5 s after the leader's maneuver flag changes: a ramp
+    starts or ends), maneuvering (the rest of a maneuver and MANEUVER_TAIL after), steady (the rest).
+    """
+    out = {}
+    for v in variants:
+        jobs = [(SCENARIOS[scen], VARIANTS[v], sd, row) for sd in seeds]
+        if workers > 1:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                res = list(pool.map(_decompose_job, jobs, chunksize=max(1, len(jobs) // (4 * workers))))
+        else:
+            res = [_decompose_job(j) for j in jobs]
+        ne = np.vstack([r[0] for r in res])
+        ratio = np.stack([r[1] for r in res])
+        flag, T = res[0][2], res[0][3]  # the leader's maneuvers are the same in every run
+        m = ne.shape[0]
+        lo, hi = stats.chi2.ppf(0.025, 3 * m) / m, stats.chi2.ppf(0.975, 3 * m) / m
+        mean = np.nanmean(ne, axis=0)
+        n = len(flag)
+        k = np.arange(n)
+        start = k * T < WARMUP
+        trans = np.zeros(n, dtype=bool)
+        for i in np.flatnonzero(np.diff(flag) != 0) + 1:
+            trans[i : i + int(round(1.5 / T))] = True
+        tail = int(round(3.0 / T))
+        man = np.zeros(n, dtype=bool)
+        for i in np.flatnonzero(flag != 0):
+            man[i : i + tail + 1] = True
+        phases = {"start-up": start, "transitions": trans & ~start, "maneuvering": man & ~trans & ~start,
+                  "steady": ~man & ~trans & ~start}
+        d = {"all": {"steps": n, "pass": float(np.mean((mean >= lo) & (mean <= hi))),
+                     "below": float(np.mean(mean < lo)), "above": float(np.mean(mean > hi))}}
+        print(f"[{scen} / {v} / {row}, seeds {seeds[0]}-{seeds[-1]}] band [{lo:.2f}, {hi:.2f}]: pass "
+              f"{100 * d['all']['pass']:.1f}% (below {100 * d['all']['below']:.1f}%, above {100 * d['all']['above']:.1f}%)")
+        for name, msk in phases.items():
+            mm = mean[msk]
+            rr = [float(np.nanmean(ratio[:, msk, j])) for j in range(3)]
+            d[name] = {"steps": int(msk.sum()), "pass": float(np.mean((mm >= lo) & (mm <= hi))),
+                       "below": float(np.mean(mm < lo)), "above": float(np.mean(mm > hi)), "ratio": rr}
+            print(f"  {name:12s} {int(msk.sum()):5d} steps: pass {100 * d[name]['pass']:5.1f}% below "
+                  f"{100 * d[name]['below']:5.1f}% above {100 * d[name]['above']:5.1f}% | e2/s2 r/u/a "
+                  f"{rr[0]:.2f}/{rr[1]:.2f}/{rr[2]:.2f}", flush=True)
+        out[v] = d
+    return out
+
+
 def grid(args) -> int:
     """Every GRIDS[row] setting on the training seeds; ranked by ANEES pass among those within 5% RMSE."""
     import itertools
@@ -257,14 +319,14 @@ def grid(args) -> int:
     if args.grid_base not in VARIANTS:
         print(f"--grid-base: unknown {args.grid_base!r}; expected one of {', '.join(VARIANTS)}", file=sys.stderr)
         return 2
-    row, seeds = args.grid, _seeds(args.train)
+    row, seeds = args.grid.removesuffix("-own"), _seeds(args.train)  # akf-radio-own: another grid of akf-radio
     print(f"machine: {cpu_model()}; python {sys.version.split()[0]}; grid {row} on {args.grid_base}, seeds {args.train}")
     ref = evaluate("paper", {}, seeds, (row,), args.workers)[row]
     print("reference (base):")
     print(fmt(row, ref), flush=True)
-    keys = list(GRIDS[row])
+    keys = list(GRIDS[args.grid])
     out = []
-    for vals in itertools.product(*(GRIDS[row][k] for k in keys)):
+    for vals in itertools.product(*(GRIDS[args.grid][k] for k in keys)):
         ov = VARIANTS[args.grid_base] | dict(zip(keys, vals))
         d = evaluate("paper", ov, seeds, (row,), args.workers)[row]
         worst = max(d[f"rmse_{k}"] / ref[f"rmse_{k}"] for k in "rua")
@@ -294,6 +356,8 @@ def main(argv=None) -> int:
     ap.add_argument("--grid", choices=sorted(GRIDS), help="grid search this row's GRIDS on the training seeds of paper")
     ap.add_argument("--grid-base", default="base", help="variant the grid starts from (default base)")
     ap.add_argument("--diagnose", action="store_true", help="decompose c's and zu's errors on the training seeds")
+    ap.add_argument("--decompose", metavar="ROW", help="per-phase NEES pass and e^2/sigma^2 of ROW on the --score "
+                    "seeds of each --scenarios for each --variants")
     args = ap.parse_args(argv)
     if args.diagnose:
         diagnose(_seeds(args.train))
@@ -312,6 +376,12 @@ def main(argv=None) -> int:
         return 2
     rows = tuple(args.rows.split(","))
     print(f"machine: {cpu_model()}; python {sys.version.split()[0]}")
+    if args.decompose:
+        doc = {scen: decompose(scen, names, _seeds(args.score), args.decompose, args.workers) for scen in scens}
+        if args.json:
+            Path(args.json).write_text(json.dumps(doc, indent=1))
+            print(f"wrote {args.json}")
+        return 0
     doc = {}
     for phase, text in (("train", args.train), ("score", args.score)):
         if text == "none":
