@@ -138,3 +138,39 @@ def test_the_keys_default_off_and_the_8051_refuses_them(key, value):
     assert scn.filter.own_accel == "trigger" and scn.filter.input_jump == 0.0
     with pytest.raises(UsageError, match=key):
         firmware_params(scn.with_overrides(**{key: value}), "akf-radio")
+
+
+def _calibrated():
+    from pathlib import Path
+
+    return load_scenario(str(Path(__file__).resolve().parents[1] / "benchmarks" / "scenarios" / "paper_calibrated.toml"))
+
+
+def test_own_period_mean_is_closer_to_the_truths_period_mean():
+    """The c the filter propagates with over [t_k, t_k+1] against the plant's own period mean (u_k+1 - u_k)/T:
+    with own_accel = "period-mean" it is nearer than with the own acceleration at the trigger, and the reported
+    c_out (a-hat's input) is the same in both."""
+    from wingguard.sim.streams import generate_stream
+
+    scn = _calibrated()
+    assert scn.filter.own_accel == "period-mean"
+    on = generate_stream(scn, 3)
+    off = generate_stream(scn.with_overrides(**{"filter.own_accel": "trigger"}), 3)
+    mean_truth = np.diff(on.u) / on.T
+    ok = np.isfinite(on.c[:-1]) & np.isfinite(off.c[:-1])
+    rms = lambda x: float(np.sqrt(np.mean(x * x)))
+    e_on, e_off = rms(on.c[:-1][ok] - mean_truth[ok]), rms(off.c[:-1][ok] - mean_truth[ok])
+    assert e_on < 0.8 * e_off
+    np.testing.assert_array_equal(on.c_out, off.c_out)
+
+
+def test_closed_loop_with_the_calibrated_keys_is_deterministic_and_safe():
+    from wingguard.sim.runner import run_closed_loop
+    from wingguard.sim.summary import summarize
+
+    scn = _calibrated()
+    a = summarize(run_closed_loop(scn, 0, duration=30.0))
+    b = summarize(run_closed_loop(scn, 0, duration=30.0))
+    assert a == b
+    assert a["breaches"] == 0 and a["complete"]
+    assert a["rmse_r"] < 0.2 and a["rmse_u"] < 0.06
