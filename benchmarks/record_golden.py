@@ -1,16 +1,26 @@
-"""Record (or check) the speed golden: the summaries of 20 seeds of `paper` and `bench`, guard on and off.
+"""Record (or check) a results golden: the speed golden (the pair) or the convoy golden (the chain).
 
 Run:
     python benchmarks/record_golden.py            # (re-)write tests/golden/speed_summaries.json
     python benchmarks/record_golden.py --check    # compare every recorded run with the code as it is now
+    python benchmarks/record_golden.py --set convoy [--check]   # tests/golden/convoy_summaries.json
+
+The speed golden (``--set speed``, the default) holds 20 seeds of `paper` and
+`bench`, guard on and off; the convoy golden (``--set convoy``) the `convoy`
+scenario with formation.wingmen = 1, 2, 4, 8, seeds 0..4, guard on and off,
+and a few variants of N = 4 (20 % radio loss, a scheduled outage, a
+splitting branch point), so that the chain's event loop, shared channel
+and noise restarts are held as the pair's are.
 
 Each entry is one run's summary.json content (what ``wingguard run`` writes,
 ``json.dumps(summary, indent=2)``; it holds no wall-clock figure, those are in
 host_timing.json) plus a SHA-256 of its time series (every column but the
 host-timed ``compute_us``, as float64 bytes), so a change that moves any
-sample, not only a summary figure, shows. The file is keyed
-``<scenario>-<seed>-guard|noguard``; ``tests/test_speed_golden.py`` re-runs a
-few of them in CI and this script's ``--check`` all of them.
+sample, not only a summary figure, shows; in a chain the digest covers every
+wingman's columns and its guard events. The speed file is keyed
+``<scenario>-<seed>-guard|noguard``, the convoy file
+``convoy-N<n>[-<variant>]-<seed>-guard|noguard``; ``tests/test_speed_golden.py``
+re-runs a few of each in CI and this script's ``--check`` all of them.
 
 The golden describes the results of the code it was recorded on; a
 deliberate change of results (a model or firmware change) re-records it with
@@ -37,15 +47,51 @@ from wingguard.sim.summary import summarize
 
 ROOT = Path(__file__).resolve().parent.parent
 GOLDEN = ROOT / "tests" / "golden" / "speed_summaries.json"
+CONVOY_GOLDEN = ROOT / "tests" / "golden" / "convoy_summaries.json"
 SCENARIOS = ("paper", "bench")
 SEEDS = tuple(range(20))
 GUARDS = (True, False)
 DURATION = 60.0  # s simulated per run (the scenarios' own 120 s would double the cost for the same code paths)
 DIGEST_COLUMNS = tuple(c for c in TIMESERIES_COLUMNS if c != "compute_us")  # compute_us: the host's clock
+CONVOY_SIZES = (1, 2, 4, 8)
+CONVOY_SEEDS = tuple(range(5))
+# variant name -> (scenario overrides, splitting branch points (agent, cycle, seed)), run with N = 4, seeds 0, 1
+CONVOY_VARIANTS = {
+    "loss20": ({"radio.loss_good": 0.2}, ()),
+    "outage": ({"radio.outages": [(20.0, 3.0)]}, ()),
+    "branch": ({}, ((2, 150, 77), (3, 300, 5))),
+}
 
 
-def key(scenario: str, seed: int, guard: bool) -> str:
-    return f"{scenario}-{seed}-{'guard' if guard else 'noguard'}"
+def key(scenario: str, seed: int, guard: bool, wingmen: int | None = None, variant: str = "") -> str:
+    """A run's key: ``<scenario>-<seed>-guard|noguard``, or with the chain's size (and variant) after the name."""
+    name = scenario if wingmen is None else f"{scenario}-N{wingmen}" + (f"-{variant}" if variant else "")
+    return f"{name}-{seed}-{'guard' if guard else 'noguard'}"
+
+
+def convoy_jobs() -> list[tuple]:
+    """The convoy golden's runs: (key, scenario, seed, guard, overrides, branches)."""
+    jobs = [(key("convoy", seed, g, N), "convoy", seed, g, {"formation.wingmen": N}, ())
+            for N in CONVOY_SIZES for seed in CONVOY_SEEDS for g in GUARDS]
+    for name, (over, branches) in CONVOY_VARIANTS.items():
+        jobs += [(key("convoy", seed, g, 4, name), "convoy", seed, g, {"formation.wingmen": 4, **over}, branches)
+                 for seed in (0, 1) for g in GUARDS]
+    return jobs
+
+
+def speed_jobs() -> list[tuple]:
+    """The speed golden's runs, as :func:`convoy_jobs` gives them."""
+    return [(key(s, seed, g), s, seed, g, {}, ()) for s in SCENARIOS for seed in SEEDS for g in GUARDS]
+
+
+# --set NAME -> (default golden file, its runs, about)
+SETS = {
+    "speed": (GOLDEN, speed_jobs, "wingguard run summaries (summary.json content) and time series digests; "
+                                  "written by benchmarks/record_golden.py, checked by tests/test_speed_golden.py"),
+    "convoy": (CONVOY_GOLDEN, convoy_jobs, "convoy chain run summaries (summary.json content) and digests of every "
+                                           "wingman's time series and events; written by benchmarks/record_golden.py "
+                                           "--set convoy, checked by tests/test_speed_golden.py"),
+}
 
 
 def summary_text(summary: dict) -> str:
@@ -53,26 +99,45 @@ def summary_text(summary: dict) -> str:
     return json.dumps(summary, indent=2) + "\n"
 
 
-def timeseries_digest(data: dict) -> str:
-    h = hashlib.sha256()
+def timeseries_digest(data: dict, h=None) -> str:
+    h = h or hashlib.sha256()
     for c in DIGEST_COLUMNS:
         h.update(c.encode())
         h.update(np.ascontiguousarray(data[c], dtype=np.float64).tobytes())
     return h.hexdigest()
 
 
-def record_one(scenario: str, seed: int, guard: bool, duration: float = DURATION) -> dict:
-    """One golden entry: the run's summary (a dict) and its time series digest."""
-    rec = run_closed_loop(load_scenario(scenario), seed, guard_enabled=guard, duration=duration)
-    return {"summary": summarize(rec), "timeseries_sha256": timeseries_digest(rec.data)}
+def chain_digest(rec) -> str:
+    """SHA-256 over every wingman's time series (as :func:`timeseries_digest`) and its guard events."""
+    h = hashlib.sha256()
+    for a in rec.chain:
+        h.update(f"agent {a.agent}".encode())
+        timeseries_digest(a.data, h)
+        for e in a.events:
+            h.update(repr(e).encode())
+    return h.hexdigest()
+
+
+def record_one(scenario: str, seed: int, guard: bool, duration: float = DURATION, overrides: dict | None = None,
+               branches: tuple = ()) -> dict:
+    """One golden entry: the run's summary (a dict) and its time series digest (a chain's: every wingman's)."""
+    scn = load_scenario(scenario)
+    if overrides:
+        scn = scn.with_overrides(**overrides)
+    rec = run_closed_loop(scn, seed, guard_enabled=guard, duration=duration, branches=branches)
+    digest = chain_digest(rec) if rec.chain else timeseries_digest(rec.data)
+    return {"summary": summarize(rec), "timeseries_sha256": digest}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--set", choices=sorted(SETS), default="speed", help="which golden (default speed)")
     ap.add_argument("--check", action="store_true", help="compare with the recorded file instead of writing it")
-    ap.add_argument("--out", type=Path, default=GOLDEN, help=f"golden file (default {GOLDEN.relative_to(ROOT)})")
+    ap.add_argument("--out", type=Path, help="golden file (default tests/golden/<set>_summaries.json)")
     args = ap.parse_args(argv)
-    jobs = [(s, seed, g) for s in SCENARIOS for seed in SEEDS for g in GUARDS]
+    default_out, make_jobs, about = SETS[args.set]
+    args.out = args.out or default_out
+    jobs = make_jobs()
     if args.check:
         try:
             golden = json.loads(args.out.read_text())
@@ -82,13 +147,12 @@ def main(argv: list[str] | None = None) -> int:
         runs = golden.get("runs", {})
         bad = 0
         t0 = time.perf_counter()
-        for i, (s, seed, g) in enumerate(jobs, 1):
-            k = key(s, seed, g)
+        for i, (k, s, seed, g, over, branches) in enumerate(jobs, 1):
             if k not in runs:
                 print(f"{k}: not in {args.out}", file=sys.stderr)
                 bad += 1
                 continue
-            got = record_one(s, seed, g, golden["duration"])
+            got = record_one(s, seed, g, golden["duration"], over, branches)
             same_summary = summary_text(got["summary"]) == summary_text(runs[k]["summary"])
             same_series = got["timeseries_sha256"] == runs[k]["timeseries_sha256"]
             if not (same_summary and same_series):
@@ -101,14 +165,18 @@ def main(argv: list[str] | None = None) -> int:
         return 1 if bad else 0
     runs = {}
     t0 = time.perf_counter()
-    for i, (s, seed, g) in enumerate(jobs, 1):
-        runs[key(s, seed, g)] = record_one(s, seed, g)
+    for i, (k, s, seed, g, over, branches) in enumerate(jobs, 1):
+        runs[k] = record_one(s, seed, g, DURATION, over, branches)
         if i % 10 == 0:
             print(f"recorded {i}/{len(jobs)} runs, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    doc = {"about": "wingguard run summaries (summary.json content) and time series digests; "
-                    "written by benchmarks/record_golden.py, checked by tests/test_speed_golden.py",
-           "duration": DURATION, "scenarios": list(SCENARIOS), "seeds": list(SEEDS),
-           "digest_columns": list(DIGEST_COLUMNS), "runs": runs}
+    if args.set == "speed":
+        doc = {"about": about, "duration": DURATION, "scenarios": list(SCENARIOS), "seeds": list(SEEDS),
+               "digest_columns": list(DIGEST_COLUMNS), "runs": runs}
+    else:
+        doc = {"about": about, "duration": DURATION, "scenarios": ["convoy"], "wingmen": list(CONVOY_SIZES),
+               "seeds": list(CONVOY_SEEDS), "variants": {k: [v[0], [list(b) for b in v[1]]]
+                                                          for k, v in CONVOY_VARIANTS.items()},
+               "digest_columns": list(DIGEST_COLUMNS), "runs": runs}
     tmp = args.out.with_suffix(".tmp")
     tmp.write_text(json.dumps(doc, indent=1) + "\n")
     tmp.replace(args.out)

@@ -1,8 +1,11 @@
-"""Speed work leaves results alone: a few runs of the speed golden, re-run and compared byte for byte.
+"""Speed work leaves results alone: a few runs of each results golden, re-run and compared byte for byte.
 
 tests/golden/speed_summaries.json holds 80 runs (20 seeds of paper and bench, guard on and off, 60 s)
-recorded by benchmarks/record_golden.py, which also checks all of them (``--check``). A deliberate change
-of results re-records the file; an optimisation must not change one byte of it.
+recorded by benchmarks/record_golden.py, which also checks all of them (``--check``);
+tests/golden/convoy_summaries.json holds 52 runs of the chain (convoy with 1, 2, 4, 8 wingmen, seeds 0..4,
+guard on and off, and radio loss, outage and branch-point variants of N = 4), recorded and checked by the
+same script with ``--set convoy``. A deliberate change of results re-records a file; an optimisation must
+not change one byte of either.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ _spec = importlib.util.spec_from_file_location("record_golden", ROOT / "benchmar
 golden_mod = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(golden_mod)
 GOLDEN = json.loads(golden_mod.GOLDEN.read_text())
+CONVOY = json.loads(golden_mod.CONVOY_GOLDEN.read_text())
 
 # four of the 80: both scenarios, guard on and off, seeds spread over the recorded range
 SUBSET = [("paper", 0, True), ("paper", 7, False), ("bench", 13, True), ("bench", 19, False)]
@@ -56,3 +60,37 @@ def test_wingguard_run_writes_the_golden_summary_bytes(tmp_path):
                  "--out", str(out)]) == 0
     written = (out / "summary.json").read_bytes()
     assert written == golden_mod.summary_text(GOLDEN["runs"]["bench-5-guard"]["summary"]).encode()
+
+
+# a few of the convoy's 52: every chain length above 1, guard on and off, and each variant once
+CONVOY_SUBSET = ["convoy-N2-1-noguard", "convoy-N4-3-guard", "convoy-N8-0-guard", "convoy-N8-4-noguard",
+                 "convoy-N4-loss20-1-guard", "convoy-N4-outage-0-noguard", "convoy-N4-branch-1-guard"]
+CONVOY_JOBS = {job[0]: job for job in golden_mod.convoy_jobs()}
+
+
+def test_the_convoy_golden_covers_what_it_says():
+    runs = CONVOY["runs"]
+    assert sorted(runs) == sorted(CONVOY_JOBS) and len(runs) == 52
+    for k, (_, scenario, seed, guard, over, branches) in CONVOY_JOBS.items():
+        s = runs[k]["summary"]
+        assert (s["scenario"], s["seed"], s["guard"], s["duration"]) == (scenario, seed, guard, CONVOY["duration"])
+        N = over["formation.wingmen"]
+        assert len(s.get("pairs", [None])) == N  # a chain of N reports N links (the pair: no "pairs")
+        assert s.get("branches", []) == [list(b) for b in branches]
+        assert "deadline_overruns" not in s and all("deadline_overruns" not in a["stats"] for a in s.get("agents", []))
+    # the recorded chains exercise what the chain adds: collisions on the shared air, cross-talk echoes,
+    # corrupted frames, evasions with the guard on and breaches without it
+    chains = [e["summary"] for e in runs.values() if "pairs" in e["summary"]]
+    assert all(s["radio_collisions"] > 0 for s in chains)
+    assert all(sum(p["crosstalk_echoes"] for p in s["pairs"]) > 0 for s in chains)
+    assert sum(s["radio_frames_corrupt"] for s in chains) > 0
+    assert all(s["evasions"] for s in chains if s["guard"]) and all(s["breaches"] for s in chains if not s["guard"])
+
+
+@pytest.mark.parametrize("name", CONVOY_SUBSET)
+def test_chain_runs_are_byte_identical_to_the_convoy_golden(name):
+    _, scenario, seed, guard, over, branches = CONVOY_JOBS[name]
+    entry = CONVOY["runs"][name]
+    got = golden_mod.record_one(scenario, seed, guard, CONVOY["duration"], over, branches)
+    assert golden_mod.summary_text(got["summary"]) == golden_mod.summary_text(entry["summary"])
+    assert got["timeseries_sha256"] == entry["timeseries_sha256"]
