@@ -8,8 +8,8 @@ Run:
 The speed golden (``--set speed``, the default) holds 20 seeds of `paper` and
 `bench`, guard on and off; the convoy golden (``--set convoy``) the `convoy`
 scenario with formation.wingmen = 1, 2, 4, 8, seeds 0..4, guard on and off,
-and a few variants of N = 4 (20 % radio loss, a scheduled outage, a
-splitting branch point), so that the chain's event loop, shared channel
+and a few variants (N = 4 with 20 % radio loss, a scheduled outage, splitting
+branch points; N = 1 with branch points), so that the chain's event loop, shared channel
 and noise restarts are held as the pair's are.
 
 Each entry is one run's summary.json content (what ``wingguard run`` writes,
@@ -55,11 +55,12 @@ DURATION = 60.0  # s simulated per run (the scenarios' own 120 s would double th
 DIGEST_COLUMNS = tuple(c for c in TIMESERIES_COLUMNS if c != "compute_us")  # compute_us: the host's clock
 CONVOY_SIZES = (1, 2, 4, 8)
 CONVOY_SEEDS = tuple(range(5))
-# variant name -> (scenario overrides, splitting branch points (agent, cycle, seed)), run with N = 4, seeds 0, 1
+# variant name -> (N, scenario overrides, splitting branch points (agent, cycle, seed)), run with seeds 0, 1
 CONVOY_VARIANTS = {
-    "loss20": ({"radio.loss_good": 0.2}, ()),
-    "outage": ({"radio.outages": [(20.0, 3.0)]}, ()),
-    "branch": ({}, ((2, 150, 77), (3, 300, 5))),
+    "loss20": (4, {"radio.loss_good": 0.2}, ()),
+    "outage": (4, {"radio.outages": [(20.0, 3.0)]}, ()),
+    "branch": (4, {}, ((2, 150, 77), (3, 300, 5))),
+    "pairbranch": (1, {}, ((1, 150, 77), (1, 300, 5))),
 }
 
 
@@ -73,8 +74,8 @@ def convoy_jobs() -> list[tuple]:
     """The convoy golden's runs: (key, scenario, seed, guard, overrides, branches)."""
     jobs = [(key("convoy", seed, g, N), "convoy", seed, g, {"formation.wingmen": N}, ())
             for N in CONVOY_SIZES for seed in CONVOY_SEEDS for g in GUARDS]
-    for name, (over, branches) in CONVOY_VARIANTS.items():
-        jobs += [(key("convoy", seed, g, 4, name), "convoy", seed, g, {"formation.wingmen": 4, **over}, branches)
+    for name, (N, over, branches) in CONVOY_VARIANTS.items():
+        jobs += [(key("convoy", seed, g, N, name), "convoy", seed, g, {"formation.wingmen": N, **over}, branches)
                  for seed in (0, 1) for g in GUARDS]
     return jobs
 
@@ -174,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
                "digest_columns": list(DIGEST_COLUMNS), "runs": runs}
     else:
         doc = {"about": about, "duration": DURATION, "scenarios": ["convoy"], "wingmen": list(CONVOY_SIZES),
-               "seeds": list(CONVOY_SEEDS), "variants": {k: [v[0], [list(b) for b in v[1]]]
+               "seeds": list(CONVOY_SEEDS), "variants": {k: [v[0], v[1], [list(b) for b in v[2]]]
                                                           for k, v in CONVOY_VARIANTS.items()},
                "digest_columns": list(DIGEST_COLUMNS), "runs": runs}
     tmp = args.out.with_suffix(".tmp")

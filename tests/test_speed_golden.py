@@ -2,8 +2,8 @@
 
 tests/golden/speed_summaries.json holds 80 runs (20 seeds of paper and bench, guard on and off, 60 s)
 recorded by benchmarks/record_golden.py, which also checks all of them (``--check``);
-tests/golden/convoy_summaries.json holds 52 runs of the chain (convoy with 1, 2, 4, 8 wingmen, seeds 0..4,
-guard on and off, and radio loss, outage and branch-point variants of N = 4), recorded and checked by the
+tests/golden/convoy_summaries.json holds 56 runs of the chain (convoy with 1, 2, 4, 8 wingmen, seeds 0..4,
+guard on and off, radio loss, outage and branch-point variants of N = 4 and branch points of N = 1), recorded and checked by the
 same script with ``--set convoy``. A deliberate change of results re-records a file; an optimisation must
 not change one byte of either.
 """
@@ -62,15 +62,16 @@ def test_wingguard_run_writes_the_golden_summary_bytes(tmp_path):
     assert written == golden_mod.summary_text(GOLDEN["runs"]["bench-5-guard"]["summary"]).encode()
 
 
-# a few of the convoy's 52: every chain length above 1, guard on and off, and each variant once
+# a few of the convoy's 56: every chain length above 1, guard on and off, and each variant once
 CONVOY_SUBSET = ["convoy-N2-1-noguard", "convoy-N4-3-guard", "convoy-N8-0-guard", "convoy-N8-4-noguard",
-                 "convoy-N4-loss20-1-guard", "convoy-N4-outage-0-noguard", "convoy-N4-branch-1-guard"]
+                 "convoy-N4-loss20-1-guard", "convoy-N4-outage-0-noguard", "convoy-N4-branch-1-guard",
+                 "convoy-N1-pairbranch-0-guard"]
 CONVOY_JOBS = {job[0]: job for job in golden_mod.convoy_jobs()}
 
 
 def test_the_convoy_golden_covers_what_it_says():
     runs = CONVOY["runs"]
-    assert sorted(runs) == sorted(CONVOY_JOBS) and len(runs) == 52
+    assert sorted(runs) == sorted(CONVOY_JOBS) and len(runs) == 56
     for k, (_, scenario, seed, guard, over, branches) in CONVOY_JOBS.items():
         s = runs[k]["summary"]
         assert (s["scenario"], s["seed"], s["guard"], s["duration"]) == (scenario, seed, guard, CONVOY["duration"])
