@@ -2,7 +2,9 @@
 
 References: digi-xbee's packet classes for every XBee frame this system writes or parses (API 1 and
 API 2), the straightforward per-sub-step robot model, SharedChannel for the one-link RadioChannel, direct
-numpy draws for the navigation noise, and the general (heap) event loop for the pair's loop.
+numpy draws for the navigation noise. (The pair and the chain now share one event loop,
+``loop._run_agents``; the speed and convoy goldens, tests/test_speed_golden.py, hold it to the records of
+the two loops it replaced.)
 """
 
 from __future__ import annotations
@@ -263,22 +265,6 @@ def test_navigation_readings_are_the_direct_draws():
                 assert w.position() == (robot.x + n[0], robot.y + n[1])
         w.set_duty(0.3 + 0.001 * (k % 50), 0.35)
         w.advance(0.1)
-
-
-# -- the pair's loop: the general loop's record, bit for bit -----------------------------------------
-
-@pytest.mark.parametrize("scenario,seed,guard", [("paper", 4, True), ("bench", 8, False)])
-def test_pair_loop_is_the_general_loop(monkeypatch, scenario, seed, guard):
-    scn = load_scenario(scenario)
-    fast = run_closed_loop(scn, seed, guard_enabled=guard, duration=40.0)
-    monkeypatch.setattr(loop, "PAIR_FAST_PATH", False)
-    ref = run_closed_loop(scn, seed, guard_enabled=guard, duration=40.0)
-    for key in loop.TIMESERIES_COLUMNS:
-        if key != "compute_us":  # the host's clock
-            np.testing.assert_array_equal(fast.data[key], ref.data[key], err_msg=key)
-    assert [e.line() for e in fast.events] == [e.line() for e in ref.events]
-    assert {k: v for k, v in fast.stats.items() if k != "deadline_overruns"} == \
-        {k: v for k, v in ref.stats.items() if k != "deadline_overruns"}
 
 
 # -- the receiver's plausibility check: the loop over the fields it replaced -------------------------

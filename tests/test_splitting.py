@@ -16,7 +16,6 @@ from wingguard.campaign.search.falsify import scenario_toml
 from wingguard.campaign.search.splitting import ams, clone_job, combine_replicates, p_below
 from wingguard.cli import main
 from wingguard.config import load_scenario
-from wingguard.sim import loop
 from wingguard.sim.runner import run_closed_loop
 from wingguard.sim.summary import summarize
 
@@ -143,15 +142,6 @@ def test_reseed_keeps_the_past_and_draws_a_new_future():
     ok = np.isfinite(za) & np.isfinite(zo)
     assert not np.any(za[ok] == zo[ok])
     assert a.data["r_true"][-1] != base.data["r_true"][-1]
-
-
-def test_both_event_loops_branch_alike(monkeypatch):
-    scn = load_scenario("paper").with_overrides(duration=20.0)
-    fast = run_closed_loop(scn, 4, branches=[(1, 60, 5), (1, 90, 6)])
-    monkeypatch.setattr(loop, "PAIR_FAST_PATH", False)
-    general = run_closed_loop(scn, 4, branches=[(1, 60, 5), (1, 90, 6)])
-    for key in ("r_true", "z", "r_hat", "mode"):
-        assert np.array_equal(fast.data[key], general.data[key], equal_nan=True), key
 
 
 def test_a_chain_branches_too():

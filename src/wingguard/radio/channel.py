@@ -43,7 +43,6 @@ from wingguard.radio.xbee import (
     LEADER_ADDR64,
     RX_OVERHEAD,
     TX_OVERHEAD,
-    receive_packet_frame,
     rx_frame_of_sum,
     transmit_request_frame,
     tx_frame_len,
@@ -216,11 +215,13 @@ class SharedChannel:
         cfg = self.cfg
         links = self.links.get(tx, ())
         rows = [link.next_draws() for _, link in links]
-        frame = transmit_request_frame(payload, self.sent_by[tx])
-        self.sent_by[tx] += 1
+        payload = bytes(payload)
+        psum = sum(payload)  # both frames' checksums take it
+        seq = self.sent_by[tx]
+        self._last_tx = (payload, seq)  # the Transmit Request is built only if someone looks at it
+        self.sent_by[tx] = seq + 1
         self.sent += 1
-        self._last_tx = frame
-        tx_done = max(t, self._tx_free[tx]) + len(frame) * self._byte_time
+        tx_done = max(t, self._tx_free[tx]) + tx_frame_len(payload, psum, seq) * self._byte_time
         self._tx_free[tx] = tx_done
         n = len(payload)
         air = self._air_time.get(n)
@@ -231,8 +232,10 @@ class SharedChannel:
         end = start + air
         self._own_air_free[tx] = end
         air_q = self._air
-        while air_q and air_q[0][1] < t - 1.0:
-            air_q.popleft()  # long off the air: cannot overlap anything sent from now on
+        while air_q and air_q[0][1] <= t:
+            # off the air before this send: a frame sent now or later starts at t or after (the carrier sense
+            # and the overlap test below compare it only with frames that end after that)
+            air_q.popleft()
         collided = False
         for other in air_q:
             if other[2] != tx and other[0] < end and start < other[1]:
@@ -261,7 +264,7 @@ class SharedChannel:
                 continue
             rx_bytes = rx_frames.get(-1)
             if rx_bytes is None:
-                rx_bytes = rx_frames[-1] = receive_packet_frame(payload, self.addresses[tx])
+                rx_bytes = rx_frames[-1] = rx_frame_of_sum(payload, psum, self.addresses[tx])
             if u_corrupt < cfg.corrupt_prob:
                 i = int(u_pos * len(rx_bytes))
                 rx_bytes = rx_bytes[:i] + bytes((rx_bytes[i] ^ (1 + int(u_mask * 255)),)) + rx_bytes[i + 1:]

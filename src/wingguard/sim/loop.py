@@ -44,9 +44,6 @@ TIMESERIES_COLUMNS = (
     "leader_x", "leader_y", "wingman_x", "wingman_y", "wingman_v",
 )
 
-# one wingman runs through _run_pair (the same events without the heap); False: through the general loop
-PAIR_FAST_PATH = True
-
 # the firmware's counters every backend reports, in summary.json's order
 COUNTER_KEYS = ("deadline_overruns", "radio_frames_lost", "radio_frames_corrupt", "radio_frames_received",
                 "radio_frames_refused", "gated_outliers")
@@ -345,81 +342,9 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
     events: list[list[Event]] = [[] for _ in range(N)]
     done = [0] * N
     outcome, message = "complete", ""
-    PING, ACT = 1, 0  # at the same instant a cycle that ends goes before one that starts
-    future: dict[int, list] = {0: [(phases[i - 1], PING, i, None) for i in range(1, N + 1)]}
-
-    def chain_loop() -> None:
-        """The event loop of any number of wingmen: a heap of pings and echo-wait ends per period."""
-        nonlocal k, queue
-
-        def at(period: int, offset: float, item: tuple) -> None:
-            """Schedule ``item`` at ``offset`` s into ``period`` (normalized into [0, T))."""
-            while offset >= T:
-                period, offset = period + 1, offset - T
-            if period == k:
-                heapq.heappush(queue, (offset,) + item)
-            else:
-                future.setdefault(period, []).append((offset,) + item)
-
-        for k in range(n + 1):  # period n only finishes echo waits that ran past the last period
-            queue = future.pop(k, [])
-            if k == n:
-                queue = [e for e in queue if e[1] == ACT]
-                if not queue:
-                    break
-            heapq.heapify(queue)
-            off = 0.0  # s into the period
-            while queue:
-                o, kind, i, st = heapq.heappop(queue)
-                if o > off:
-                    world.advance(o - off)
-                    off = o
-                if kind == PING:
-                    kk = done[i - 1]
-                    rel = world.truth(i)
-                    row = truth_columns(world, i, rel)
-                    t_ping = world.t
-                    echo = world.ping(i, rel)
-                    tof = world.echo_times[i]
-                    at(k, o + tof, (ACT, i, (kk, t_ping, echo, tof, row, k, o)))
-                    continue
-                kk, t_ping, echo, tof, row, k_ping, o_ping = st
-                s = Sensed(kk, t_ping, echo, tof, world.uart_bytes(world.t, i), world.encoders(i),
-                           world.heading(i), world.position(i))
-                act = backends[i - 1].cycle(s)
-                world.set_duty(act.duty_left, act.duty_right, i)
-                for payload in act.radio_tx:
-                    world.broadcast(i, payload)
-                row.update(act.columns)
-                c = cols[i - 1]
-                for key, val in row.items():
-                    c[key][kk] = val
-                if act.event is not None:
-                    events[i - 1].append(act.event)
-                done[i - 1] = kk + 1
-                if branch_at and (i, kk) in branch_at:
-                    world.reseed(branch_at[(i, kk)])
-                if kk + 1 < n:  # its next cycle: one period after this one started, or later if it asked
-                    at(k_ping, o_ping + T + act.delay_next, (PING, i, None))
-            if k == n:
-                break
-            if T > off:
-                world.advance(T - off)
-            # the period ends at (k+1) T exactly: summing tof + (T - tof) leaves the clock 1e-15 s either side of
-            # k T depending on the echo times, and a leader maneuver scheduled at k T then starts a cycle early or
-            # late (two backends whose duties differ by an 8-bit PWM step disagreed on that, not on the firmware)
-            world.t = (k + 1) * T
-            if progress is not None and k % 100 == 0:
-                progress(k)
-
     branch_at = {(int(a), int(c)): int(b) for a, c, b in branches}  # the last of several at one point counts
-    k, queue = 0, []
     try:
-        if N == 1 and PAIR_FAST_PATH:  # the pair: the same events without the heap (:func:`_run_pair`)
-            _run_pair(world, backends[0], n, T, phases[0], cols[0], events[0], done, progress,
-                      {c: b for (a, c), b in branch_at.items() if a == 1})
-        else:
-            chain_loop()
+        _run_agents(world, backends, n, T, phases, cols, events, done, progress, branch_at)
     except BackendStopped as exc:
         d = min(done)
         outcome, message = exc.outcome, f"cycle {d} (t = {d * T:.1f} s): {exc.message}"
@@ -447,102 +372,118 @@ def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
                      chain=chain if N > 1 else [], branches=tuple(tuple(int(x) for x in b) for b in branches))
 
 
-def _run_pair(world: World, backend, n: int, T: float, phase: float, cols: dict, events: list, done: list,
-              progress, branch_at: dict | None = None) -> None:
-    """:func:`run_loop`'s event loop for one wingman, without the heap.
+def _run_agents(world: World, backends: list, n: int, T: float, phases: list, cols: list, events: list,
+                done: list, progress, branch_at: dict) -> None:
+    """:func:`run_loop`'s event loop: any number of wingmen, from period to period.
 
-    One wingman has one pending event at a time (its ping, then the end of its
-    echo wait, then its next ping), so the general loop's queue reduces to
-    that event; every advance, offset and clock snap is computed as there, in
-    the same order and with the same operations (tests/test_speed_golden.py
-    holds the results to the bytes recorded with the general loop). The
-    in-process firmware is called without the :class:`Sensed` and
-    :class:`Actuation` objects (its ports are loaded directly); other
-    backends get and give them as always. The columns are written at the end,
-    from one row per cycle.
+    Every wingman has exactly one pending event at a time: its ping, then the
+    end of its echo wait (sensing, its firmware cycle, new duties, its
+    broadcast), then its next ping. The pending events are one heap ordered
+    by (period, offset into it, kind, wingman): at one instant a cycle that
+    ends goes before one that starts, and a lower wingman first. Offsets are
+    normalized into [0, T) by subtracting whole periods; the world advances
+    from event to event and then to the period's end, whose clock is set to
+    (k+1) T exactly. Period n only finishes the echo waits that ran past the
+    last period (a ping pending there at its start is not made).
+
+    The in-process firmware is called without the :class:`Sensed` and
+    :class:`Actuation` objects (its ports are loaded directly) and its rows
+    are tuples; other backends get and give them as always, with dict rows.
+    The columns are written at the end (also when a backend stops the run),
+    from one row per finished cycle. ``done[i-1]``: wingman i's cycles
+    finished; ``branch_at``: {(wingman, cycle): seed} of :meth:`World.reseed`.
     """
-    PING, ACT = 1, 0
-    inproc = type(backend) is InProcessBackend
-    if inproc:
-        fw, ports = backend.fw, backend.ports
-        load, fw_cycle, take_delay = ports.load_values, fw.cycle_values, fw.take_delay
-    rows: list = []  # in process: tuples in _TRUTH_KEYS + _LOG_KEYS order; else dicts
-    autopilot, L, W = world.autopilot, world.leader, world.wingman
+    PING, ACT = 1, 0  # at the same instant a cycle that ends goes before one that starts
+    N = len(backends)
+    inproc = [type(b) is InProcessBackend for b in backends]
+    # per wingman i (index i-1): the in-process firmware's entry points (None: through Sensed / Actuation)
+    direct = [(b.ports, b.ports.load_values, b.fw.cycle_values, b.fw.take_delay) if ip else None
+              for b, ip in zip(backends, inproc)]
+    rows: list[list] = [[] for _ in range(N)]  # in process: tuples in _TRUTH_KEYS + _LOG_KEYS order; else dicts
+    autopilot, agents = world.autopilot, world.agents
     advance, truth, ping, uart, enc, head, pos = (world.advance, world.truth, world.ping, world.uart_bytes,
                                                   world.encoders, world.heading, world.position)
-    set_duty = world.set_duty
-    branch_at = branch_at or {}
-    k_branch = min(branch_at, default=-1)  # the next cycle after which the noise restarts (-1: none)
-    # the pending event: (period, offset s into it, kind, state)
-    p_k, p_o, p_kind, p_st = 0, phase, PING, None
-    while p_o >= T:
-        p_k, p_o = p_k + 1, p_o - T
+    set_duty, broadcast, echo_times = world.set_duty, world.broadcast, world.echo_times
+    push, pop = heapq.heappush, heapq.heappop
+    pending: list = []  # (period, offset s into it, kind, wingman, state)
+    for i in range(1, N + 1):
+        p_k, p_o = 0, phases[i - 1]
+        while p_o >= T:
+            p_k, p_o = p_k + 1, p_o - T
+        pending.append((p_k, p_o, PING, i, None))
+    heapq.heapify(pending)
     try:
-        for k in range(n + 1):  # period n only finishes an echo wait that ran past the last period
-            if k == n and not (p_kind == ACT and p_k == k):
-                break
-            off = 0.0
-            while p_kind is not None and p_k == k:
-                o = p_o
+        for k in range(n + 1):  # period n only finishes echo waits that ran past the last period
+            if k == n:
+                pending = [e for e in pending if not (e[0] == k and e[2] == PING)]
+                heapq.heapify(pending)
+            off = 0.0  # s into the period
+            while pending and pending[0][0] == k:
+                _, o, kind, i, st = pop(pending)
                 if o > off:
                     advance(o - off)
                     off = o
-                if p_kind == PING:
-                    kk = done[0]
-                    rel = truth(1)
-                    if inproc:  # truth_columns' values, in _TRUTH_KEYS order
+                if kind == PING:
+                    kk = done[i - 1]
+                    rel = truth(i)
+                    if inproc[i - 1]:  # truth_columns' values, in _TRUTH_KEYS order
                         r, u, a, _ = rel
+                        L, W = agents[i - 1], agents[i]
                         row = (r, u, a, autopilot.maneuver, L.x, L.y, W.x, W.y, 0.5 * (W.vl + W.vr))
                     else:
-                        row = truth_columns(world, 1, rel)
+                        row = truth_columns(world, i, rel)
                     t_ping = world.t
-                    echo = ping(1, rel)
-                    tof = world.echo_times[1]
-                    p_st = (kk, t_ping, echo, tof, row, k, o)
-                    p_k, p_o, p_kind = k, o + tof, ACT
+                    echo = ping(i, rel)
+                    tof = echo_times[i]
+                    p_k, p_o = k, o + tof
                     while p_o >= T:
                         p_k, p_o = p_k + 1, p_o - T
+                    push(pending, (p_k, p_o, ACT, i, (kk, t_ping, echo, tof, row, k, o)))
                     continue
-                kk, t_ping, echo, tof, row, k_ping, o_ping = p_st
-                if inproc:
-                    load(echo, uart(world.t, 1), enc(1), head(1), pos(1))
+                kk, t_ping, echo, tof, row, k_ping, o_ping = st
+                d = direct[i - 1]
+                if d is not None:
+                    ports, load, fw_cycle, take_delay = d
+                    load(echo, uart(world.t, i), enc(i), head(i), pos(i))
                     log = fw_cycle()  # CycleLog's fields: t .. echo_time (as _LOG_KEYS), compute, event
                     d_l, d_r = ports.duty
-                    set_duty(d_l, d_r, 1)
+                    set_duty(d_l, d_r, i)
                     for payload in ports.sent:
-                        world.broadcast(1, payload)
-                    rows.append(row + log[:17] + (log[17] * 1e6,))
+                        broadcast(i, payload)
+                    rows[i - 1].append(row + log[:17] + (log[17] * 1e6,))
                     event, delay = log[18], take_delay()
                 else:
-                    s = Sensed(kk, t_ping, echo, tof, uart(world.t, 1), enc(1), head(1), pos(1))
-                    act = backend.cycle(s)
-                    set_duty(act.duty_left, act.duty_right, 1)
+                    s = Sensed(kk, t_ping, echo, tof, uart(world.t, i), enc(i), head(i), pos(i))
+                    act = backends[i - 1].cycle(s)
+                    set_duty(act.duty_left, act.duty_right, i)
                     for payload in act.radio_tx:
-                        world.broadcast(1, payload)
+                        broadcast(i, payload)
                     row.update(act.columns)
-                    rows.append(row)
+                    rows[i - 1].append(row)
                     event, delay = act.event, act.delay_next
                 if event is not None:
-                    events.append(event)
-                done[0] = kk + 1
-                if kk == k_branch:
-                    world.reseed(branch_at[kk])
-                    k_branch = min((c for c in branch_at if c > kk), default=-1)
+                    events[i - 1].append(event)
+                done[i - 1] = kk + 1
+                if branch_at and (i, kk) in branch_at:
+                    world.reseed(branch_at[(i, kk)])
                 if kk + 1 < n:  # its next cycle: one period after this one started, or later if it asked
-                    p_k, p_o, p_kind = k_ping, o_ping + T + delay, PING
+                    p_k, p_o = k_ping, o_ping + T + delay
                     while p_o >= T:
                         p_k, p_o = p_k + 1, p_o - T
-                else:
-                    p_kind = None
+                    push(pending, (p_k, p_o, PING, i, None))
             if k == n:
                 break
             if T > off:
                 advance(T - off)
-            world.t = (k + 1) * T  # the period ends at (k+1) T exactly (see run_loop)
+            # the period ends at (k+1) T exactly: summing tof + (T - tof) leaves the clock 1e-15 s either side of
+            # k T depending on the echo times, and a leader maneuver scheduled at k T then starts a cycle early or
+            # late (two backends whose duties differ by an 8-bit PWM step disagreed on that, not on the firmware)
+            world.t = (k + 1) * T
             if progress is not None and k % 100 == 0:
                 progress(k)
     finally:
-        _fill_columns(cols, rows, _TRUTH_KEYS + _LOG_KEYS if inproc else None)
+        for c, r, ip in zip(cols, rows, inproc):
+            _fill_columns(c, r, _TRUTH_KEYS + _LOG_KEYS if ip else None)
 
 
 def _fill_columns(cols: dict, rows: list, keys: tuple | None) -> None:
