@@ -90,10 +90,70 @@ def test_unescape_is_digis_on_any_bytes(data):
 
 class _DigiReader(xbee.FrameReader):
     """The frame reader as it was: each Receive Packet's RF data through digi-xbee's parser, every read
-    through the buffer (no shortcut for a read that is one whole frame)."""
+    through the byte buffer, one delimiter search, unescape and checksum per frame (no pieces taken apart
+    once for all readers)."""
 
     _rf_data = staticmethod(xbee.digi_rf_data)
-    _whole_frame_shortcut = False
+
+    def __init__(self, *args, **kw) -> None:
+        super().__init__(*args, **kw)
+        self._buf = bytearray()
+
+    def feed(self, data: bytes) -> list[bytes]:
+        """The buffered loop: find the next start delimiter, unescape up to it, check, drop it."""
+        buf = self._buf
+        self.bytes_in += len(data)
+        buf += data
+        out: list[bytes] = []
+        while buf:
+            if buf[0] != xbee.START:
+                i = buf.find(xbee.START)
+                n = len(buf) if i < 0 else i
+                self._garbage(n)
+                del buf[:n]
+                if i < 0:
+                    break
+            self._in_garbage = False
+            j = buf.find(xbee.START, 1)
+            raw = xbee.unescape(buf[1:j] if j > 0 else buf[1:])  # length, frame data, checksum
+            if len(raw) < 2:
+                if j < 0:
+                    break  # wait for the length field
+                self.malformed += 1
+                del buf[:j]
+                continue
+            length = (raw[0] << 8) | raw[1]
+            if length == 0 or length > self.max_length:
+                self.malformed += 1
+                if j < 0:
+                    buf.clear()
+                    self._in_garbage = True  # the rest of this run is garbage
+                    break
+                del buf[:j]
+                continue
+            end = length + 3
+            if len(raw) < end:
+                if j < 0:
+                    break  # wait for the rest of the frame
+                self.malformed += 1  # truncated by the next start delimiter
+                del buf[:j]
+                continue
+            payload = self._check_ref(raw, end)
+            if payload is not None:
+                out.append(payload)
+            extra = len(raw) - end
+            if extra:
+                self._garbage(extra)
+            if j < 0:
+                buf.clear()
+                break
+            del buf[:j]
+        return out
+
+    def _check_ref(self, raw: bytes, end: int) -> bytes | None:
+        # the checksum taken here, on the frame as the loop cut it: sum(frame data) + checksum == 0xFF (mod 256);
+        # the classification after it (type, source, RF data through digi-xbee, CRC) is the reader's
+        return self._check(raw, end, sum(raw[2:end]) & 0xFF == 0xFF)
 
 
 def _counters(r: xbee.FrameReader) -> tuple:
@@ -139,6 +199,22 @@ def test_frame_reader_takes_what_digi_parses(chunks, check, source):
     for c in chunks:
         assert fast.feed(c) == ref.feed(c)
         assert _counters(fast) == _counters(ref)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(chunks=uart_streams(), cuts=st.lists(st.integers(0, 400), max_size=5), source=addr64)
+def test_readers_sharing_pieces_count_each_their_own(chunks, cuts, source):
+    """A chain's receivers read the same frames (the pieces taken apart once serve them all), each with its
+    own source filter and its own chunking: each reader equals its reference, every count included."""
+    stream = b"".join(chunks)
+    cuts = sorted(c for c in cuts if c <= len(stream))
+    reads = [chunks, [stream[a:b] for a, b in zip([0] + cuts, cuts + [len(stream)])]]
+    for src in (xbee.LEADER_ADDR64, source, None):
+        for chunking in reads:
+            fast, ref = xbee.FrameReader(src, rf_check=payload_ok), _DigiReader(src, rf_check=payload_ok)
+            for c in chunking:
+                assert fast.feed(c) == ref.feed(c)
+            assert _counters(fast) == _counters(ref)
 
 
 # -- the robot: the straightforward sub-step form, bit for bit ---------------------------------------

@@ -341,7 +341,11 @@ class FrameReader:
         Garbage bytes skipped outside any frame.
     """
 
-    _whole_frame_shortcut = True  # feed(): a read that is one whole frame skips the buffer (same result)
+    # the pieces between start delimiters already taken apart, by their escaped bytes: every receiver of one
+    # broadcast reads the same bytes (a chain's N agents hear each frame), and the work below is a function of
+    # the bytes alone (the reader's own state and filter applied after it); shared by every reader, bounded
+    _pieces: dict = {}
+    _PIECES_MAX = 512
 
     def __init__(self, source64: int | None = None, max_length: int = 1024, rf_check=None) -> None:
         self.source64 = source64
@@ -349,7 +353,7 @@ class FrameReader:
         self.rf_check_errors = 0
         self._source = None if source64 is None else source64.to_bytes(8, "big")
         self.max_length = max_length
-        self._buf = bytearray()  # empty, or starts with a start delimiter
+        self._buf = b""  # empty, or starts with a start delimiter (a frame not complete yet)
         self._in_garbage = False  # inside a run of garbage already counted
         self.frames_ok = 0
         self.other_frames = 0
@@ -365,8 +369,33 @@ class FrameReader:
             self.malformed += 1
             self._in_garbage = True
 
+    @classmethod
+    def _piece(cls, piece: bytes) -> tuple[bytes, int, bool]:
+        """The bytes after one start delimiter up to the next: (unescaped, length field or -1, checksum passed).
+
+        The checksum (sum of the frame data and the checksum byte = 0xFF mod
+        256) is taken only for a piece that holds its whole frame (length + 3
+        bytes unescaped); otherwise False.
+        """
+        hit = cls._pieces.get(piece)
+        if hit is not None:
+            return hit
+        raw = unescape(piece)  # length, frame data, checksum (and whatever follows until the next delimiter)
+        n = len(raw)
+        length = (raw[0] << 8) | raw[1] if n >= 2 else -1
+        ok = 0 < length and n >= length + 3 and sum(raw[2:length + 3]) & 0xFF == 0xFF
+        if len(cls._pieces) >= cls._PIECES_MAX:
+            cls._pieces.clear()
+        hit = cls._pieces[piece] = (raw, length, ok)
+        return hit
+
     def feed(self, data: bytes) -> list[bytes]:
         """Consume UART bytes; return the RF data of each valid Receive Packet.
+
+        The stream (what an earlier read left incomplete, then ``data``) is
+        cut at every start delimiter: each piece but the last is a frame
+        whose end the next delimiter marks; the last one waits for more bytes
+        while it may still grow into its frame.
 
         Parameters
         ----------
@@ -378,69 +407,54 @@ class FrameReader:
         list of bytes
             Payloads of the Receive Packets completed by ``data``, in order.
         """
-        buf = self._buf
-        if not buf and self._whole_frame_shortcut and data and data[0] == START and data.find(b"\x7e", 1) < 0:
-            # the common read: one whole frame, nothing before or after it. What the loop below does then,
-            # without the buffer (tests/test_fast_paths.py: this reader against digi-xbee's parser on any stream)
-            raw = unescape(data[1:])
-            if len(raw) >= 2:
-                length = (raw[0] << 8) | raw[1]
-                if 0 < length <= self.max_length and len(raw) == length + 3:
-                    self.bytes_in += len(data)
-                    self._in_garbage = False
-                    payload = self._check(raw, length + 3)
-                    return [] if payload is None else [payload]
         self.bytes_in += len(data)
-        buf += data
+        stream = self._buf + bytes(data) if self._buf else bytes(data)
+        self._buf = b""
         out: list[bytes] = []
-        while buf:
-            if buf[0] != START:
-                i = buf.find(START)
-                n = len(buf) if i < 0 else i
-                self._garbage(n)
-                del buf[:n]
-                if i < 0:
-                    break
+        if not stream:
+            return out
+        if stream[0] != START:
+            i = stream.find(b"\x7e")
+            self._garbage(len(stream) if i < 0 else i)
+            if i < 0:
+                return out
+            stream = stream[i:]
+        pieces = stream.split(b"\x7e")  # pieces[0] is the empty bytes before the first delimiter
+        last = len(pieces) - 1
+        max_length = self.max_length
+        for j in range(1, last + 1):
+            piece = pieces[j]
             self._in_garbage = False
-            j = buf.find(START, 1)
-            raw = unescape(buf[1:j] if j > 0 else buf[1:])  # length, frame data, checksum
-            if len(raw) < 2:
-                if j < 0:
-                    break  # wait for the length field
-                self.malformed += 1
-                del buf[:j]
+            raw, length, ok = self._piece(piece)
+            if length < 0:  # not even the length field
+                if j == last:
+                    self._buf = b"\x7e" + piece  # wait for the length field
+                else:
+                    self.malformed += 1
                 continue
-            length = (raw[0] << 8) | raw[1]
-            if length == 0 or length > self.max_length:
+            if length == 0 or length > max_length:
                 self.malformed += 1
-                if j < 0:
-                    buf.clear()
+                if j == last:
                     self._in_garbage = True  # the rest of this run is garbage
-                    break
-                del buf[:j]
                 continue
             end = length + 3
             if len(raw) < end:
-                if j < 0:
-                    break  # wait for the rest of the frame
-                self.malformed += 1  # truncated by the next start delimiter
-                del buf[:j]
+                if j == last:
+                    self._buf = b"\x7e" + piece  # wait for the rest of the frame
+                else:
+                    self.malformed += 1  # truncated by the next start delimiter
                 continue
-            payload = self._check(raw, end)
+            payload = self._check(raw, end, ok)
             if payload is not None:
                 out.append(payload)
             extra = len(raw) - end
             if extra:
                 self._garbage(extra)
-            if j < 0:
-                buf.clear()
-                break
-            del buf[:j]
         return out
 
-    def _check(self, raw: bytes, end: int) -> bytes | None:
-        # checksum: sum(frame data) + checksum == 0xFF (mod 256)
-        if sum(raw[2:end]) & 0xFF != 0xFF:
+    def _check(self, raw: bytes, end: int, ok: bool) -> bytes | None:
+        # ok: the checksum passed, sum(frame data) + checksum == 0xFF (mod 256)
+        if not ok:
             self.checksum_errors += 1
             return None
         if raw[2] != RECEIVE_PACKET:
