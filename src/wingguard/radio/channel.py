@@ -214,28 +214,34 @@ class SharedChannel:
         """Node ``tx`` writes ``payload`` as a Transmit Request on its UART at ``t`` (s, non-decreasing)."""
         cfg = self.cfg
         links = self.links.get(tx, ())
-        rows = [link.next_draws() for _, link in links]
+        # each link's row of draws for this frame (its own generator: the links' order of fetching is free)
+        rows = []
+        for _, link in links:
+            d = link.draws
+            rows.append(d.pop() if d else link.next_draws())
         payload = bytes(payload)
         psum = sum(payload)  # both frames' checksums take it
         seq = self.sent_by[tx]
         self._last_tx = (payload, seq)  # the Transmit Request is built only if someone looks at it
         self.sent_by[tx] = seq + 1
         self.sent += 1
-        tx_done = max(t, self._tx_free[tx]) + tx_frame_len(payload, psum, seq) * self._byte_time
+        free = self._tx_free[tx]
+        tx_done = (free if free > t else t) + tx_frame_len(payload, psum, seq) * self._byte_time  # max(t, free)
         self._tx_free[tx] = tx_done
         n = len(payload)
         air = self._air_time.get(n)
         if air is None:
             air = self._air_time[n] = air_time(n, cfg.air_bitrate)
         u_access = rows[0][2] if rows else 0.0
-        start = max(tx_done, self._busy_until(tx_done, tx)) + u_access * cfg.access_delay_max
-        end = start + air
-        self._own_air_free[tx] = end
         air_q = self._air
         while air_q and air_q[0][1] <= t:
             # off the air before this send: a frame sent now or later starts at t or after (the carrier sense
             # and the overlap test below compare it only with frames that end after that)
             air_q.popleft()
+        busy = self._busy_until(tx_done, tx) if air_q else max(tx_done, self._own_air_free[tx])
+        start = (busy if busy > tx_done else tx_done) + u_access * cfg.access_delay_max  # max(tx_done, busy)
+        end = start + air
+        self._own_air_free[tx] = end
         collided = False
         for other in air_q:
             if other[2] != tx and other[0] < end and start < other[1]:
@@ -249,36 +255,44 @@ class SharedChannel:
         if collided:
             self.collisions += 1
             items = None
-        rx_frames: dict[int, bytes] = {}
         outage = bool(self._outages) and self.in_outage(t)
+        p_gb, p_bg, loss_good, loss_bad, corrupt_prob = (cfg.p_good_to_bad, cfg.p_bad_to_good, cfg.loss_good,
+                                                         cfg.loss_bad, cfg.corrupt_prob)
+        rx_free, rx_queue, byte_time = self._rx_free, self._rx_queue, self._byte_time
+        lost = corrupted = delivered = 0
+        latency_sum, latency = self._latency_sum, self.last_latency  # summed in delivery order, as one by one
+        frame = None  # the Receive Packet, built for the first delivery
         for (rx, link), (u_ge, u_loss, _, u_corrupt, u_pos, u_mask) in zip(links, rows):
             link.sent += 1
-            if link.bad:
-                link.bad = u_ge >= cfg.p_bad_to_good
-            else:
-                link.bad = u_ge < cfg.p_good_to_bad
-            if collided or outage or u_loss < (cfg.loss_bad if link.bad else cfg.loss_good):
+            # Gilbert-Elliott transition, then the loss draw with the new state's probability
+            bad = link.bad = u_ge >= p_bg if link.bad else u_ge < p_gb
+            if collided or outage or u_loss < (loss_bad if bad else loss_good):
                 link.lost += 1
-                self.lost += 1
-                self.lost_outage += outage
+                lost += 1
                 continue
-            rx_bytes = rx_frames.get(-1)
-            if rx_bytes is None:
-                rx_bytes = rx_frames[-1] = rx_frame_of_sum(payload, psum, self.addresses[tx])
-            if u_corrupt < cfg.corrupt_prob:
+            if frame is None:
+                frame = rx_frame_of_sum(payload, psum, self.addresses[tx])
+            rx_bytes = frame
+            if u_corrupt < corrupt_prob:
                 i = int(u_pos * len(rx_bytes))
                 rx_bytes = rx_bytes[:i] + bytes((rx_bytes[i] ^ (1 + int(u_mask * 255)),)) + rx_bytes[i + 1:]
                 link.corrupted += 1
-                self.corrupted += 1
-            begin = max(end, self._rx_free[rx])
-            self._rx_free[rx] = begin + len(rx_bytes) * self._byte_time
+                corrupted += 1
+            free = rx_free[rx]
+            begin = free if free > end else end  # max(end, free)
+            done = rx_free[rx] = begin + len(rx_bytes) * byte_time
             item = [begin, rx_bytes, 0, False]
-            self._rx_queue[rx].append(item)
+            rx_queue[rx].append(item)
             items.append(item)
             link.delivered += 1
-            self.delivered += 1
-            self.last_latency = self._rx_free[rx] - t
-            self._latency_sum += self.last_latency
+            delivered += 1
+            latency = done - t
+            latency_sum += latency
+        self.lost += lost
+        self.lost_outage += outage * lost
+        self.corrupted += corrupted
+        self.delivered += delivered
+        self.last_latency, self._latency_sum = latency, latency_sum
         air_q.append([start, end, tx, items])
 
     def receive(self, t: float, rx: int = 1) -> bytes:
