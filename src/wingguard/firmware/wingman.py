@@ -28,9 +28,9 @@ from ..control.mixing import mix
 from ..estimation.registry import make_estimator
 from ..guard import Event, Guard
 from ..radio.link import WingmanRadio
-from ..radio.payload import PayloadError, encode_payload
+from ..radio.payload import PayloadError, encode_fields
 from ..radio.xbee import node_address
-from ..types import LeaderState, Mode
+from ..types import Mode
 from .aids import LeaderLag, LeaderZOH, own_motion, radio_aids, radio_range, refer_to_trigger, speed_variance
 from .ports import Clock, Motors, Navigation, RadioPort, RangeSensor
 
@@ -382,9 +382,8 @@ class WingmanFirmware:
         """Broadcast own state: position fix, heading, odometry speed, commanded acceleration, intent."""
         accel = (v_cmd - self._v_cmd_prev) / self.T
         self._v_cmd_prev = v_cmd
-        state = LeaderState(t, x, y, heading, speed, accel, INTENT_CODES[Mode(mode)], self.tx_seq)
-        try:
-            payload = encode_payload(state)
+        try:  # encode_payload(LeaderState(...)) of these fields, without the object (the same bytes and errors)
+            payload = encode_fields(t, x, y, heading, speed, accel, INTENT_CODES[mode], self.tx_seq)
         except PayloadError:
             self.tx_refused += 1  # e.g. a NaN fix: never put a state on the air that cannot be decoded
             return

@@ -298,14 +298,17 @@ class SharedChannel:
     def receive(self, t: float, rx: int = 1) -> bytes:
         """Node ``rx``'s UART: every byte received by ``t`` not read yet (frames lost to a later collision skipped)."""
         queue = self._rx_queue[rx]
+        if not queue:
+            return b""
         chunks = []
+        bps = self._bytes_per_s
         while queue:
             item = queue[0]
             start, data, done, cancelled = item
             if cancelled and not done:
                 queue.popleft()
                 continue
-            n = int((t - start) * self._bytes_per_s + _EPS)
+            n = int((t - start) * bps + _EPS)
             if n <= done:
                 break
             if n >= len(data):

@@ -142,6 +142,8 @@ class World:
         self.echo_times = [0.0] * (N + 1)  # s the last ranging of each wingman took
         self._last_ping = [(-math.inf, 0.0)] * (N + 1)  # (t, path length back to the follower) per agent
         self.crosstalk_echoes = [0] * (N + 1)  # early echoes from a predecessor's ping, per wingman
+        cfg = scn.sensor  # rad, half the cone; m, the longest path an echo may take; s, the echo window
+        self._xtalk_limits = (math.radians(cfg.cone_full_angle) / 2.0, 2.0 * cfg.max_range, cfg.echo_timeout)
         # a chain advances each wingman only when something reads or commands it (a period holds 2N events;
         # moving every robot at each would cost N^2); the pair moves both robots at every step, as always
         self._lazy = N > 1
@@ -150,11 +152,11 @@ class World:
     def _sync(self, *agents: int) -> None:
         """Integrate the given wingmen up to now (a chain's robots lag until they are needed)."""
         if self._lazy:
-            t = self.t
+            t, robot_t = self.t, self._robot_t
             for i in agents:
-                if i > 0 and self._robot_t[i] < t:
-                    self.agents[i].advance(t - self._robot_t[i])
-                    self._robot_t[i] = t
+                if i > 0 and robot_t[i] < t:
+                    self.agents[i].advance(t - robot_t[i])
+                    robot_t[i] = t
 
     @property
     def last_echo_time(self) -> float:
@@ -202,7 +204,7 @@ class World:
         if the caller has just taken it (the same state: it is not computed
         twice).
         """
-        if self._lazy:
+        if self._lazy and rel is None:  # (truth() has just brought both up to now)
             self._sync(i - 1, i)
         r, u, _, off = relative_truth(self.agents[i - 1], self.agents[i]) if rel is None else rel
         sensor = self.sensors[i - 1]
@@ -225,11 +227,11 @@ class World:
         dx, dy = ahead.x - me.x, ahead.y - me.y
         d = math.hypot(dx, dy)  # m, from the reflecting agent back to this ranger
         off = (math.atan2(dy, dx) - me.theta + math.pi) % (2.0 * math.pi) - math.pi
-        cfg = self.scn.sensor
-        if abs(off) > math.radians(cfg.cone_full_angle) / 2.0 or r_p + d > 2.0 * cfg.max_range:
+        half_cone, reach, timeout = self._xtalk_limits
+        if abs(off) > half_cone or r_p + d > reach:
             return echo
         arrival = t_p + (r_p + d) / sensor.speed_of_sound - self.t  # s after this trigger
-        window = cfg.echo_timeout if echo.ticks is None else echo.echo_time
+        window = timeout if echo.ticks is None else echo.echo_time
         if not 0.0 < arrival < window:
             return echo
         self.crosstalk_echoes[i] += 1
@@ -248,14 +250,14 @@ class World:
         """Measured left/right wheel speeds of wingman i, m/s."""
         n0, n1 = self._nav[i - 1].take(2)
         std = self._enc_std
-        if self._lazy:
+        if self._lazy and self._robot_t[i] < self.t:
             self._sync(i)
         w = self.agents[i]
         return w.vl + n0 * std, w.vr + n1 * std
 
     def heading(self, i: int = 1) -> float:
         """Wingman i's heading sensor, rad."""
-        if self._lazy:
+        if self._lazy and self._robot_t[i] < self.t:
             self._sync(i)
         return self.agents[i].theta + self._nav[i - 1].one() * self._heading_std
 
@@ -263,7 +265,7 @@ class World:
         """Wingman i's own localization (GNSS-like), m."""
         n0, n1 = self._nav[i - 1].take(2)
         std = self._pos_std
-        if self._lazy:
+        if self._lazy and self._robot_t[i] < self.t:
             self._sync(i)
         w = self.agents[i]
         return w.x + n0 * std, w.y + n1 * std
@@ -272,7 +274,7 @@ class World:
     def set_duty(self, duty_left: float, duty_right: float, i: int = 1) -> None:
         """Wingman i's motor duties through the L298N: wheel speed targets (the wheel lag does the rest)."""
         m = self.motor
-        if self._lazy:
+        if self._lazy and self._robot_t[i] < self.t:
             self._sync(i)
         self.agents[i].command(m.steady_speed(duty_left), m.steady_speed(duty_right))
 
