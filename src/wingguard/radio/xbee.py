@@ -421,11 +421,12 @@ class FrameReader:
             stream = stream[i:]
         pieces = stream.split(b"\x7e")  # pieces[0] is the empty bytes before the first delimiter
         last = len(pieces) - 1
-        max_length = self.max_length
+        max_length, taken = self.max_length, self._pieces
         for j in range(1, last + 1):
             piece = pieces[j]
             self._in_garbage = False
-            raw, length, ok = self._piece(piece)
+            hit = taken.get(piece)  # _piece(piece), looked up here first (most pieces were taken apart already)
+            raw, length, ok = hit if hit is not None else self._piece(piece)
             if length < 0:  # not even the length field
                 if j == last:
                     self._buf = b"\x7e" + piece  # wait for the length field
