@@ -40,6 +40,7 @@ adds one byte per special byte.
 
 from __future__ import annotations
 
+import zlib
 from functools import lru_cache
 
 from digi.xbee.exception import InvalidOperatingModeException, InvalidPacketException
@@ -293,6 +294,42 @@ def parse_frame(frame: bytes) -> XBeeAPIPacket:
         raise FrameError(f"invalid XBee API frame {shown}: {type(exc).__name__}: {exc}") from None
 
 
+def _byte_sum(data: bytes) -> int:
+    """``sum(data)``; up to 256 bytes from zlib's Adler-32 (C speed, exact).
+
+    Adler-32's low 16 bits are 1 + the byte sum modulo 65521, and 256 bytes
+    sum to at most 256 * 255 = 65280, so below the modulus nothing wraps.
+    """
+    if len(data) <= 256:
+        return (zlib.adler32(data) & 0xFFFF) - 1
+    return sum(data)
+
+
+# the pieces between start delimiters already taken apart, by their escaped bytes: every receiver of one broadcast
+# reads the same bytes (a chain's N agents hear each frame), and _take_apart is a function of the bytes alone (each
+# reader's own state, source filter and counts are applied after it); shared by every reader, bounded
+_PIECES: dict[bytes, tuple[bytes, int, bool]] = {}
+_PIECES_MAX = 512
+
+
+def _take_apart(piece: bytes) -> tuple[bytes, int, bool]:
+    """The bytes after one start delimiter up to the next: (unescaped, length field or -1, checksum passed).
+
+    The checksum (the frame data and the checksum byte sum to 0xFF mod 256)
+    is taken only for a piece that holds its whole frame (length + 3 bytes
+    unescaped); otherwise False. Kept in ``_PIECES`` for the other readers of
+    the same bytes (:meth:`FrameReader.feed` looks there first).
+    """
+    raw = unescape(piece)  # length, frame data, checksum (and whatever follows until the next delimiter)
+    n = len(raw)
+    length = (raw[0] << 8) | raw[1] if n >= 2 else -1
+    ok = 0 < length and n >= length + 3 and _byte_sum(raw[2:length + 3]) & 0xFF == 0xFF
+    if len(_PIECES) >= _PIECES_MAX:
+        _PIECES.clear()
+    hit = _PIECES[piece] = (raw, length, ok)
+    return hit
+
+
 class FrameReader:
     """Streaming API mode 2 reader: bytes in, Receive Packet payloads out.
 
@@ -341,12 +378,6 @@ class FrameReader:
         Garbage bytes skipped outside any frame.
     """
 
-    # the pieces between start delimiters already taken apart, by their escaped bytes: every receiver of one
-    # broadcast reads the same bytes (a chain's N agents hear each frame), and the work below is a function of
-    # the bytes alone (the reader's own state and filter applied after it); shared by every reader, bounded
-    _pieces: dict = {}
-    _PIECES_MAX = 512
-
     def __init__(self, source64: int | None = None, max_length: int = 1024, rf_check=None) -> None:
         self.source64 = source64
         self.rf_check = rf_check
@@ -369,26 +400,6 @@ class FrameReader:
             self.malformed += 1
             self._in_garbage = True
 
-    @classmethod
-    def _piece(cls, piece: bytes) -> tuple[bytes, int, bool]:
-        """The bytes after one start delimiter up to the next: (unescaped, length field or -1, checksum passed).
-
-        The checksum (sum of the frame data and the checksum byte = 0xFF mod
-        256) is taken only for a piece that holds its whole frame (length + 3
-        bytes unescaped); otherwise False.
-        """
-        hit = cls._pieces.get(piece)
-        if hit is not None:
-            return hit
-        raw = unescape(piece)  # length, frame data, checksum (and whatever follows until the next delimiter)
-        n = len(raw)
-        length = (raw[0] << 8) | raw[1] if n >= 2 else -1
-        ok = 0 < length and n >= length + 3 and sum(raw[2:length + 3]) & 0xFF == 0xFF
-        if len(cls._pieces) >= cls._PIECES_MAX:
-            cls._pieces.clear()
-        hit = cls._pieces[piece] = (raw, length, ok)
-        return hit
-
     def feed(self, data: bytes) -> list[bytes]:
         """Consume UART bytes; return the RF data of each valid Receive Packet.
 
@@ -407,6 +418,18 @@ class FrameReader:
         list of bytes
             Payloads of the Receive Packets completed by ``data``, in order.
         """
+        if not self._buf and data and data[0] == START and data.find(b"\x7e", 1) < 0:
+            # the pair's common read: one whole frame, nothing before or after it. What the loop below does then,
+            # without cutting the stream or keeping the piece for other readers (a pair has none)
+            raw = unescape(data[1:])
+            if len(raw) >= 2:
+                length = (raw[0] << 8) | raw[1]
+                end = length + 3
+                if 0 < length <= self.max_length and len(raw) == end:
+                    self.bytes_in += len(data)
+                    self._in_garbage = False
+                    payload = self._check(raw, end, _byte_sum(raw[2:end]) & 0xFF == 0xFF)
+                    return [] if payload is None else [payload]
         self.bytes_in += len(data)
         stream = self._buf + bytes(data) if self._buf else bytes(data)
         self._buf = b""
@@ -421,12 +444,12 @@ class FrameReader:
             stream = stream[i:]
         pieces = stream.split(b"\x7e")  # pieces[0] is the empty bytes before the first delimiter
         last = len(pieces) - 1
-        max_length, taken = self.max_length, self._pieces
+        max_length, taken = self.max_length, _PIECES
         for j in range(1, last + 1):
             piece = pieces[j]
             self._in_garbage = False
-            hit = taken.get(piece)  # _piece(piece), looked up here first (most pieces were taken apart already)
-            raw, length, ok = hit if hit is not None else self._piece(piece)
+            hit = taken.get(piece)  # _take_apart(piece), looked up here first (in a chain most pieces were)
+            raw, length, ok = hit if hit is not None else _take_apart(piece)
             if length < 0:  # not even the length field
                 if j == last:
                     self._buf = b"\x7e" + piece  # wait for the length field
