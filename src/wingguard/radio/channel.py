@@ -261,7 +261,8 @@ class SharedChannel:
         rx_free, rx_queue, byte_time = self._rx_free, self._rx_queue, self._byte_time
         lost = corrupted = delivered = 0
         latency_sum, latency = self._latency_sum, self.last_latency  # summed in delivery order, as one by one
-        frame = None  # the Receive Packet, built for the first delivery
+        frame = None  # the Receive Packet, built for the first delivery (a corrupted copy has its length)
+        frame_time = 0.0  # s its bytes take on a receiver's UART
         for (rx, link), (u_ge, u_loss, _, u_corrupt, u_pos, u_mask) in zip(links, rows):
             link.sent += 1
             # Gilbert-Elliott transition, then the loss draw with the new state's probability
@@ -272,6 +273,7 @@ class SharedChannel:
                 continue
             if frame is None:
                 frame = rx_frame_of_sum(payload, psum, self.addresses[tx])
+                frame_time = len(frame) * byte_time
             rx_bytes = frame
             if u_corrupt < corrupt_prob:
                 i = int(u_pos * len(rx_bytes))
@@ -280,7 +282,7 @@ class SharedChannel:
                 corrupted += 1
             free = rx_free[rx]
             begin = free if free > end else end  # max(end, free)
-            done = rx_free[rx] = begin + len(rx_bytes) * byte_time
+            done = rx_free[rx] = begin + frame_time
             item = [begin, rx_bytes, 0, False]
             rx_queue[rx].append(item)
             items.append(item)
