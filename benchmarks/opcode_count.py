@@ -1,6 +1,6 @@
 """CPython bytecode executed per closed-loop cycle, by function and by block (a load-independent cost measure).
 
-Run: python benchmarks/opcode_count.py [--scenario paper] [--seed 5] [--duration 30] [--top 15]
+Run: python benchmarks/opcode_count.py [--scenario paper] [--seed 5] [--duration 30] [--top 15] [--wingmen N]
      PYTHONPATH=<other checkout>/src python benchmarks/opcode_count.py   # the same count for another commit
 
 Traces one run with ``sys.settrace`` opcode events (slow: ~1 min for 30 s of
@@ -38,11 +38,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--duration", type=float, default=30.0, help="simulated s (default 30)")
     ap.add_argument("--top", type=int, default=15, help="functions listed (default 15)")
+    ap.add_argument("--wingmen", type=int, help="formation.wingmen (a chain; counts per agent-cycle)")
     args = ap.parse_args(argv)
     if args.duration <= 0.0:
         print(f"--duration {args.duration}: expected a positive number of seconds", file=sys.stderr)
         return 2
+    if args.wingmen is not None and not 1 <= args.wingmen <= 16:
+        print(f"--wingmen {args.wingmen}: expected 1..16", file=sys.stderr)
+        return 2
     scn = load_scenario(args.scenario)
+    if args.wingmen is not None:
+        scn = scn.with_overrides(**{"formation.wingmen": args.wingmen})
     run_closed_loop(scn, 0, duration=1.0)  # warm: first-call imports and caches are not counted
     counts: collections.Counter = collections.Counter()
 
@@ -57,9 +63,11 @@ def main(argv: list[str] | None = None) -> int:
         run_closed_loop(scn, args.seed, duration=args.duration)
     finally:
         sys.settrace(None)
-    cycles = round(args.duration / scn.period)
+    N = scn.formation.wingmen
+    cycles = round(args.duration / scn.period) * N  # agent-cycles: one wingman's cycle each
     total = sum(counts.values())
-    print(f"{args.scenario}, seed {args.seed}, {args.duration:g} s: {total / cycles:,.0f} opcodes per cycle")
+    print(f"{args.scenario}, {N} wingm{'a' if N == 1 else 'e'}n, seed {args.seed}, {args.duration:g} s: "
+          f"{total / cycles:,.0f} opcodes per {'cycle' if N == 1 else 'agent-cycle'}")
     blocks: collections.Counter = collections.Counter()
     for code, n in counts.items():
         blocks[block(code.co_filename)] += n
