@@ -312,21 +312,24 @@ _PIECES: dict[bytes, tuple[bytes, int, bool]] = {}
 _PIECES_MAX = 512
 
 
-def _take_apart(piece: bytes) -> tuple[bytes, int, bool]:
-    """The bytes after one start delimiter up to the next: (unescaped, length field or -1, checksum passed).
+def _take_apart(piece: bytes) -> tuple[bytes, int, bool, bytes | None]:
+    """The bytes after one start delimiter up to the next: (unescaped, length field or -1, checksum passed, source).
 
     The checksum (the frame data and the checksum byte sum to 0xFF mod 256)
     is taken only for a piece that holds its whole frame (length + 3 bytes
-    unescaped); otherwise False. Kept in ``_PIECES`` for the other readers of
-    the same bytes (:meth:`FrameReader.feed` looks there first).
+    unescaped); otherwise False. The source is the 64-bit source address of a
+    Receive Packet whose checksum passed and which is long enough to hold one
+    (None otherwise). Kept in ``_PIECES`` for the other readers of the same
+    bytes (:meth:`FrameReader.feed` looks there first).
     """
     raw = unescape(piece)  # length, frame data, checksum (and whatever follows until the next delimiter)
     n = len(raw)
     length = (raw[0] << 8) | raw[1] if n >= 2 else -1
     ok = 0 < length and n >= length + 3 and _byte_sum(raw[2:length + 3]) & 0xFF == 0xFF
+    source = raw[3:11] if ok and raw[2] == RECEIVE_PACKET and length + 3 >= 14 else None
     if len(_PIECES) >= _PIECES_MAX:
         _PIECES.clear()
-    hit = _PIECES[piece] = (raw, length, ok)
+    hit = _PIECES[piece] = (raw, length, ok, source)
     return hit
 
 
@@ -444,12 +447,12 @@ class FrameReader:
             stream = stream[i:]
         pieces = stream.split(b"\x7e")  # pieces[0] is the empty bytes before the first delimiter
         last = len(pieces) - 1
-        max_length, taken = self.max_length, _PIECES
+        max_length, taken, own = self.max_length, _PIECES, self._source
         for j in range(1, last + 1):
             piece = pieces[j]
             self._in_garbage = False
             hit = taken.get(piece)  # _take_apart(piece), looked up here first (in a chain most pieces were)
-            raw, length, ok = hit if hit is not None else _take_apart(piece)
+            raw, length, ok, source = hit if hit is not None else _take_apart(piece)
             if length < 0:  # not even the length field
                 if j == last:
                     self._buf = b"\x7e" + piece  # wait for the length field
@@ -468,9 +471,12 @@ class FrameReader:
                 else:
                     self.malformed += 1  # truncated by the next start delimiter
                 continue
-            payload = self._check(raw, end, ok)
-            if payload is not None:
-                out.append(payload)
+            if source is not None and own is not None and source != own:
+                self.foreign_frames += 1  # _check's verdict on another agent's valid Receive Packet, without the call
+            else:
+                payload = self._check(raw, end, ok)
+                if payload is not None:
+                    out.append(payload)
             extra = len(raw) - end
             if extra:
                 self._garbage(extra)
