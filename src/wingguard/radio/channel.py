@@ -259,7 +259,7 @@ class SharedChannel:
         p_gb, p_bg, loss_good, loss_bad, corrupt_prob = (cfg.p_good_to_bad, cfg.p_bad_to_good, cfg.loss_good,
                                                          cfg.loss_bad, cfg.corrupt_prob)
         rx_free, rx_queue, byte_time = self._rx_free, self._rx_queue, self._byte_time
-        lost = corrupted = delivered = 0
+        corrupted = 0
         latency_sum, latency = self._latency_sum, self.last_latency  # summed in delivery order, as one by one
         frame = None  # the Receive Packet, built for the first delivery (a corrupted copy has its length)
         frame_time = 0.0  # s its bytes take on a receiver's UART
@@ -269,17 +269,17 @@ class SharedChannel:
             bad = link.bad = u_ge >= p_bg if link.bad else u_ge < p_gb
             if collided or outage or u_loss < (loss_bad if bad else loss_good):
                 link.lost += 1
-                lost += 1
                 continue
             if frame is None:
                 frame = rx_frame_of_sum(payload, psum, self.addresses[tx])
                 frame_time = len(frame) * byte_time
-            rx_bytes = frame
             if u_corrupt < corrupt_prob:
-                i = int(u_pos * len(rx_bytes))
-                rx_bytes = rx_bytes[:i] + bytes((rx_bytes[i] ^ (1 + int(u_mask * 255)),)) + rx_bytes[i + 1:]
+                i = int(u_pos * len(frame))
+                rx_bytes = frame[:i] + bytes((frame[i] ^ (1 + int(u_mask * 255)),)) + frame[i + 1:]
                 link.corrupted += 1
                 corrupted += 1
+            else:
+                rx_bytes = frame
             free = rx_free[rx]
             begin = free if free > end else end  # max(end, free)
             done = rx_free[rx] = begin + frame_time
@@ -287,9 +287,10 @@ class SharedChannel:
             rx_queue[rx].append(item)
             items.append(item)
             link.delivered += 1
-            delivered += 1
             latency = done - t
             latency_sum += latency
+        delivered = 0 if items is None else len(items)  # every frame delivered is in items (none if it collided)
+        lost = len(links) - delivered
         self.lost += lost
         self.lost_outage += outage * lost
         self.corrupted += corrupted
