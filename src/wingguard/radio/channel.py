@@ -100,11 +100,16 @@ def frame_latency(payload_len: int, baud: float, air_bitrate: float) -> float:
 class _Link:
     """One directed radio link (transmitter -> receiver): its loss chain and its random draws."""
 
-    __slots__ = ("rng", "draws", "bad", "sent", "lost", "corrupted", "delivered")
+    __slots__ = ("rng", "draws", "bad", "lost", "corrupted", "delivered")
 
     def __init__(self, rng: np.random.Generator) -> None:
         self.rng, self.draws, self.bad = rng, [], False
-        self.sent = self.lost = self.corrupted = self.delivered = 0
+        self.lost = self.corrupted = self.delivered = 0
+
+    @property
+    def sent(self) -> int:
+        """Frames sent on this link: each is lost or delivered (corrupted ones among the delivered)."""
+        return self.lost + self.delivered
 
     def drop_drawn(self) -> None:
         """Forget the rows fetched ahead: the next frame refills from the generator."""
@@ -215,10 +220,7 @@ class SharedChannel:
         cfg = self.cfg
         links = self.links.get(tx, ())
         # each link's row of draws for this frame (its own generator: the links' order of fetching is free)
-        rows = []
-        for _, link in links:
-            d = link.draws
-            rows.append(d.pop() if d else link.next_draws())
+        rows = [link.draws.pop() if link.draws else link.next_draws() for _, link in links]
         payload = bytes(payload)
         psum = sum(payload)  # both frames' checksums take it
         seq = self.sent_by[tx]
@@ -256,18 +258,18 @@ class SharedChannel:
             self.collisions += 1
             items = None
         outage = bool(self._outages) and self.in_outage(t)
+        dead = collided or outage  # lost at every receiver (after each link's loss chain has moved on)
         p_gb, p_bg, loss_good, loss_bad, corrupt_prob = (cfg.p_good_to_bad, cfg.p_bad_to_good, cfg.loss_good,
                                                          cfg.loss_bad, cfg.corrupt_prob)
         rx_free, rx_queue, byte_time = self._rx_free, self._rx_queue, self._byte_time
         corrupted = 0
-        latency_sum, latency = self._latency_sum, self.last_latency  # summed in delivery order, as one by one
+        latency_sum, done = self._latency_sum, None  # latencies summed in delivery order, as one by one
         frame = None  # the Receive Packet, built for the first delivery (a corrupted copy has its length)
         frame_time = 0.0  # s its bytes take on a receiver's UART
         for (rx, link), (u_ge, u_loss, _, u_corrupt, u_pos, u_mask) in zip(links, rows):
-            link.sent += 1
             # Gilbert-Elliott transition, then the loss draw with the new state's probability
             bad = link.bad = u_ge >= p_bg if link.bad else u_ge < p_gb
-            if collided or outage or u_loss < (loss_bad if bad else loss_good):
+            if dead or u_loss < (loss_bad if bad else loss_good):
                 link.lost += 1
                 continue
             if frame is None:
@@ -287,15 +289,15 @@ class SharedChannel:
             rx_queue[rx].append(item)
             items.append(item)
             link.delivered += 1
-            latency = done - t
-            latency_sum += latency
+            latency_sum += done - t
         delivered = 0 if items is None else len(items)  # every frame delivered is in items (none if it collided)
         lost = len(links) - delivered
         self.lost += lost
         self.lost_outage += outage * lost
         self.corrupted += corrupted
         self.delivered += delivered
-        self.last_latency, self._latency_sum = latency, latency_sum
+        if done is not None:  # the last delivery's latency (its sum above took the same difference)
+            self.last_latency, self._latency_sum = done - t, latency_sum
         air_q.append([start, end, tx, items])
 
     def receive(self, t: float, rx: int = 1) -> bytes:
@@ -399,7 +401,6 @@ class RadioChannel(SharedChannel):
         end = start + air
         self._own_air_free[0] = end
         outage = bool(self._outages) and self.in_outage(t)
-        link.sent += 1
         if link.bad:
             link.bad = u_ge >= cfg.p_bad_to_good
         else:
