@@ -453,6 +453,12 @@ class FrameReader:
             self._in_garbage = False
             hit = taken.get(piece)  # _take_apart(piece), looked up here first (in a chain most pieces were)
             raw, length, ok, source = hit if hit is not None else _take_apart(piece)
+            if source is not None and own is not None and source != own and length <= max_length and \
+                    len(raw) == length + 3:
+                # another agent's valid Receive Packet, whole and alone between its delimiters (a chain's reader
+                # gets N-1 of them for each of its own): what the checks below conclude, counted at once
+                self.foreign_frames += 1
+                continue
             if length < 0:  # not even the length field
                 if j == last:
                     self._buf = b"\x7e" + piece  # wait for the length field
