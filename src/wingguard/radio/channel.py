@@ -306,21 +306,21 @@ class SharedChannel:
         if not queue:
             return b""
         chunks = []
-        bps = self._bytes_per_s
+        bps, eps, popleft, take = self._bytes_per_s, _EPS, queue.popleft, chunks.append
         while queue:
             item = queue[0]
             start, data, done, cancelled = item
             if cancelled and not done:
-                queue.popleft()
+                popleft()
                 continue
-            n = int((t - start) * bps + _EPS)
+            n = int((t - start) * bps + eps)
             if n <= done:
                 break
             if n >= len(data):
-                chunks.append(data[done:] if done else data)
-                queue.popleft()
+                take(data[done:] if done else data)
+                popleft()
                 continue
-            chunks.append(data[done:n])
+            take(data[done:n])
             item[2] = n
             break
         return b"".join(chunks)

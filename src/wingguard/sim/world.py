@@ -142,6 +142,7 @@ class World:
         self.echo_times = [0.0] * (N + 1)  # s the last ranging of each wingman took
         self._last_ping = [(-math.inf, 0.0)] * (N + 1)  # (t, path length back to the follower) per agent
         self.crosstalk_echoes = [0] * (N + 1)  # early echoes from a predecessor's ping, per wingman
+        self._crosstalk_on = scn.formation.crosstalk
         cfg = scn.sensor  # rad, half the cone; m, the longest path an echo may take; s, the echo window
         self._xtalk_limits = (math.radians(cfg.cone_full_angle) / 2.0, 2.0 * cfg.max_range, cfg.echo_timeout)
         # a chain advances each wingman only when something reads or commands it (a period holds 2N events;
@@ -211,7 +212,7 @@ class World:
         c = sensor.speed_of_sound
         r_bounce = r + u * r / c  # r + u * tof/2, tof = 2r/c
         echo = sensor.measure(r_bounce, off)
-        if i >= 2 and self.scn.formation.crosstalk:
+        if i >= 2 and self._crosstalk_on:
             echo = self._crosstalk(i, echo, sensor)
         self.echo_times[i] = sensor.echo_duration(echo)
         if i < self.n_wingmen:  # the follower may hear this ping's echo: its path is r + r(i-1, i+1)
