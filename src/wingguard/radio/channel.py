@@ -43,7 +43,6 @@ from wingguard.radio.xbee import (
     LEADER_ADDR64,
     RX_OVERHEAD,
     TX_OVERHEAD,
-    receive_packet_frame,
     rx_frame_of_sum,
     transmit_request_frame,
     tx_frame_len,
@@ -101,11 +100,16 @@ def frame_latency(payload_len: int, baud: float, air_bitrate: float) -> float:
 class _Link:
     """One directed radio link (transmitter -> receiver): its loss chain and its random draws."""
 
-    __slots__ = ("rng", "draws", "bad", "sent", "lost", "corrupted", "delivered")
+    __slots__ = ("rng", "draws", "bad", "lost", "corrupted", "delivered")
 
     def __init__(self, rng: np.random.Generator) -> None:
         self.rng, self.draws, self.bad = rng, [], False
-        self.sent = self.lost = self.corrupted = self.delivered = 0
+        self.lost = self.corrupted = self.delivered = 0
+
+    @property
+    def sent(self) -> int:
+        """Frames sent on this link: each is lost or delivered (corrupted ones among the delivered)."""
+        return self.lost + self.delivered
 
     def drop_drawn(self) -> None:
         """Forget the rows fetched ahead: the next frame refills from the generator."""
@@ -215,24 +219,31 @@ class SharedChannel:
         """Node ``tx`` writes ``payload`` as a Transmit Request on its UART at ``t`` (s, non-decreasing)."""
         cfg = self.cfg
         links = self.links.get(tx, ())
-        rows = [link.next_draws() for _, link in links]
-        frame = transmit_request_frame(payload, self.sent_by[tx])
-        self.sent_by[tx] += 1
+        # each link's row of draws for this frame (its own generator: the links' order of fetching is free)
+        rows = [link.draws.pop() if link.draws else link.next_draws() for _, link in links]
+        payload = bytes(payload)
+        psum = sum(payload)  # both frames' checksums take it
+        seq = self.sent_by[tx]
+        self._last_tx = (payload, seq)  # the Transmit Request is built only if someone looks at it
+        self.sent_by[tx] = seq + 1
         self.sent += 1
-        self._last_tx = frame
-        tx_done = max(t, self._tx_free[tx]) + len(frame) * self._byte_time
+        free = self._tx_free[tx]
+        tx_done = (free if free > t else t) + tx_frame_len(payload, psum, seq) * self._byte_time  # max(t, free)
         self._tx_free[tx] = tx_done
         n = len(payload)
         air = self._air_time.get(n)
         if air is None:
             air = self._air_time[n] = air_time(n, cfg.air_bitrate)
         u_access = rows[0][2] if rows else 0.0
-        start = max(tx_done, self._busy_until(tx_done, tx)) + u_access * cfg.access_delay_max
+        air_q = self._air
+        while air_q and air_q[0][1] <= t:
+            # off the air before this send: a frame sent now or later starts at t or after (the carrier sense
+            # and the overlap test below compare it only with frames that end after that)
+            air_q.popleft()
+        busy = self._busy_until(tx_done, tx) if air_q else max(tx_done, self._own_air_free[tx])
+        start = (busy if busy > tx_done else tx_done) + u_access * cfg.access_delay_max  # max(tx_done, busy)
         end = start + air
         self._own_air_free[tx] = end
-        air_q = self._air
-        while air_q and air_q[0][1] < t - 1.0:
-            air_q.popleft()  # long off the air: cannot overlap anything sent from now on
         collided = False
         for other in air_q:
             if other[2] != tx and other[0] < end and start < other[1]:
@@ -246,56 +257,70 @@ class SharedChannel:
         if collided:
             self.collisions += 1
             items = None
-        rx_frames: dict[int, bytes] = {}
         outage = bool(self._outages) and self.in_outage(t)
+        dead = collided or outage  # lost at every receiver (after each link's loss chain has moved on)
+        p_gb, p_bg, loss_good, loss_bad, corrupt_prob = (cfg.p_good_to_bad, cfg.p_bad_to_good, cfg.loss_good,
+                                                         cfg.loss_bad, cfg.corrupt_prob)
+        rx_free, rx_queue, byte_time = self._rx_free, self._rx_queue, self._byte_time
+        corrupted = 0
+        latency_sum, done = self._latency_sum, None  # latencies summed in delivery order, as one by one
+        frame = None  # the Receive Packet, built for the first delivery (a corrupted copy has its length)
+        frame_time = 0.0  # s its bytes take on a receiver's UART
         for (rx, link), (u_ge, u_loss, _, u_corrupt, u_pos, u_mask) in zip(links, rows):
-            link.sent += 1
-            if link.bad:
-                link.bad = u_ge >= cfg.p_bad_to_good
-            else:
-                link.bad = u_ge < cfg.p_good_to_bad
-            if collided or outage or u_loss < (cfg.loss_bad if link.bad else cfg.loss_good):
+            # Gilbert-Elliott transition, then the loss draw with the new state's probability
+            bad = link.bad = u_ge >= p_bg if link.bad else u_ge < p_gb
+            if dead or u_loss < (loss_bad if bad else loss_good):
                 link.lost += 1
-                self.lost += 1
-                self.lost_outage += outage
                 continue
-            rx_bytes = rx_frames.get(-1)
-            if rx_bytes is None:
-                rx_bytes = rx_frames[-1] = receive_packet_frame(payload, self.addresses[tx])
-            if u_corrupt < cfg.corrupt_prob:
-                i = int(u_pos * len(rx_bytes))
-                rx_bytes = rx_bytes[:i] + bytes((rx_bytes[i] ^ (1 + int(u_mask * 255)),)) + rx_bytes[i + 1:]
+            if frame is None:
+                frame = rx_frame_of_sum(payload, psum, self.addresses[tx])
+                frame_time = len(frame) * byte_time
+            if u_corrupt < corrupt_prob:
+                i = int(u_pos * len(frame))
+                rx_bytes = frame[:i] + bytes((frame[i] ^ (1 + int(u_mask * 255)),)) + frame[i + 1:]
                 link.corrupted += 1
-                self.corrupted += 1
-            begin = max(end, self._rx_free[rx])
-            self._rx_free[rx] = begin + len(rx_bytes) * self._byte_time
+                corrupted += 1
+            else:
+                rx_bytes = frame
+            free = rx_free[rx]
+            begin = free if free > end else end  # max(end, free)
+            done = rx_free[rx] = begin + frame_time
             item = [begin, rx_bytes, 0, False]
-            self._rx_queue[rx].append(item)
+            rx_queue[rx].append(item)
             items.append(item)
             link.delivered += 1
-            self.delivered += 1
-            self.last_latency = self._rx_free[rx] - t
-            self._latency_sum += self.last_latency
+            latency_sum += done - t
+        delivered = 0 if items is None else len(items)  # every frame delivered is in items (none if it collided)
+        lost = len(links) - delivered
+        self.lost += lost
+        self.lost_outage += outage * lost
+        self.corrupted += corrupted
+        self.delivered += delivered
+        if done is not None:  # the last delivery's latency (its sum above took the same difference)
+            self.last_latency, self._latency_sum = done - t, latency_sum
         air_q.append([start, end, tx, items])
 
     def receive(self, t: float, rx: int = 1) -> bytes:
         """Node ``rx``'s UART: every byte received by ``t`` not read yet (frames lost to a later collision skipped)."""
         queue = self._rx_queue[rx]
+        if not queue:
+            return b""
         chunks = []
+        bps, eps, popleft, take = self._bytes_per_s, _EPS, queue.popleft, chunks.append
         while queue:
             item = queue[0]
             start, data, done, cancelled = item
             if cancelled and not done:
-                queue.popleft()
+                popleft()
                 continue
-            n = int((t - start) * self._bytes_per_s + _EPS)
+            n = int((t - start) * bps + eps)
             if n <= done:
                 break
             if n >= len(data):
-                chunks.append(data[done:] if done else data)
-                queue.popleft()
+                take(data[done:] if done else data)
+                popleft()
                 continue
-            chunks.append(data[done:n])
+            take(data[done:n])
             item[2] = n
             break
         return b"".join(chunks)
@@ -376,7 +401,6 @@ class RadioChannel(SharedChannel):
         end = start + air
         self._own_air_free[0] = end
         outage = bool(self._outages) and self.in_outage(t)
-        link.sent += 1
         if link.bad:
             link.bad = u_ge >= cfg.p_bad_to_good
         else:

@@ -40,6 +40,7 @@ adds one byte per special byte.
 
 from __future__ import annotations
 
+import zlib
 from functools import lru_cache
 
 from digi.xbee.exception import InvalidOperatingModeException, InvalidPacketException
@@ -293,6 +294,45 @@ def parse_frame(frame: bytes) -> XBeeAPIPacket:
         raise FrameError(f"invalid XBee API frame {shown}: {type(exc).__name__}: {exc}") from None
 
 
+def _byte_sum(data: bytes) -> int:
+    """``sum(data)``; up to 256 bytes from zlib's Adler-32 (C speed, exact).
+
+    Adler-32's low 16 bits are 1 + the byte sum modulo 65521, and 256 bytes
+    sum to at most 256 * 255 = 65280, so below the modulus nothing wraps.
+    """
+    if len(data) <= 256:
+        return (zlib.adler32(data) & 0xFFFF) - 1
+    return sum(data)
+
+
+# the pieces between start delimiters already taken apart, by their escaped bytes: every receiver of one broadcast
+# reads the same bytes (a chain's N agents hear each frame), and _take_apart is a function of the bytes alone (each
+# reader's own state, source filter and counts are applied after it); shared by every reader, bounded
+_PIECES: dict[bytes, tuple[bytes, int, bool]] = {}
+_PIECES_MAX = 512
+
+
+def _take_apart(piece: bytes) -> tuple[bytes, int, bool, bytes | None]:
+    """The bytes after one start delimiter up to the next: (unescaped, length field or -1, checksum passed, source).
+
+    The checksum (the frame data and the checksum byte sum to 0xFF mod 256)
+    is taken only for a piece that holds its whole frame (length + 3 bytes
+    unescaped); otherwise False. The source is the 64-bit source address of a
+    Receive Packet whose checksum passed and which is long enough to hold one
+    (None otherwise). Kept in ``_PIECES`` for the other readers of the same
+    bytes (:meth:`FrameReader.feed` looks there first).
+    """
+    raw = unescape(piece)  # length, frame data, checksum (and whatever follows until the next delimiter)
+    n = len(raw)
+    length = (raw[0] << 8) | raw[1] if n >= 2 else -1
+    ok = 0 < length and n >= length + 3 and _byte_sum(raw[2:length + 3]) & 0xFF == 0xFF
+    source = raw[3:11] if ok and raw[2] == RECEIVE_PACKET and length + 3 >= 14 else None
+    if len(_PIECES) >= _PIECES_MAX:
+        _PIECES.clear()
+    hit = _PIECES[piece] = (raw, length, ok, source)
+    return hit
+
+
 class FrameReader:
     """Streaming API mode 2 reader: bytes in, Receive Packet payloads out.
 
@@ -341,15 +381,13 @@ class FrameReader:
         Garbage bytes skipped outside any frame.
     """
 
-    _whole_frame_shortcut = True  # feed(): a read that is one whole frame skips the buffer (same result)
-
     def __init__(self, source64: int | None = None, max_length: int = 1024, rf_check=None) -> None:
         self.source64 = source64
         self.rf_check = rf_check
         self.rf_check_errors = 0
         self._source = None if source64 is None else source64.to_bytes(8, "big")
         self.max_length = max_length
-        self._buf = bytearray()  # empty, or starts with a start delimiter
+        self._buf = b""  # empty, or starts with a start delimiter (a frame not complete yet)
         self._in_garbage = False  # inside a run of garbage already counted
         self.frames_ok = 0
         self.other_frames = 0
@@ -368,6 +406,11 @@ class FrameReader:
     def feed(self, data: bytes) -> list[bytes]:
         """Consume UART bytes; return the RF data of each valid Receive Packet.
 
+        The stream (what an earlier read left incomplete, then ``data``) is
+        cut at every start delimiter: each piece but the last is a frame
+        whose end the next delimiter marks; the last one waits for more bytes
+        while it may still grow into its frame.
+
         Parameters
         ----------
         data : bytes
@@ -378,69 +421,76 @@ class FrameReader:
         list of bytes
             Payloads of the Receive Packets completed by ``data``, in order.
         """
-        buf = self._buf
-        if not buf and self._whole_frame_shortcut and data and data[0] == START and data.find(b"\x7e", 1) < 0:
-            # the common read: one whole frame, nothing before or after it. What the loop below does then,
-            # without the buffer (tests/test_fast_paths.py: this reader against digi-xbee's parser on any stream)
+        if not self._buf and data and data[0] == START and data.find(b"\x7e", 1) < 0:
+            # the pair's common read: one whole frame, nothing before or after it. What the loop below does then,
+            # without cutting the stream or keeping the piece for other readers (a pair has none)
             raw = unescape(data[1:])
             if len(raw) >= 2:
                 length = (raw[0] << 8) | raw[1]
-                if 0 < length <= self.max_length and len(raw) == length + 3:
+                end = length + 3
+                if 0 < length <= self.max_length and len(raw) == end:
                     self.bytes_in += len(data)
                     self._in_garbage = False
-                    payload = self._check(raw, length + 3)
+                    payload = self._check(raw, end, _byte_sum(raw[2:end]) & 0xFF == 0xFF)
                     return [] if payload is None else [payload]
         self.bytes_in += len(data)
-        buf += data
+        stream = self._buf + bytes(data) if self._buf else bytes(data)
+        self._buf = b""
         out: list[bytes] = []
-        while buf:
-            if buf[0] != START:
-                i = buf.find(START)
-                n = len(buf) if i < 0 else i
-                self._garbage(n)
-                del buf[:n]
-                if i < 0:
-                    break
+        if not stream:
+            return out
+        if stream[0] != START:
+            i = stream.find(b"\x7e")
+            self._garbage(len(stream) if i < 0 else i)
+            if i < 0:
+                return out
+            stream = stream[i:]
+        pieces = stream.split(b"\x7e")  # pieces[0] is the empty bytes before the first delimiter
+        last = len(pieces) - 1
+        max_length, taken, own = self.max_length, _PIECES, self._source
+        for j in range(1, last + 1):
+            piece = pieces[j]
             self._in_garbage = False
-            j = buf.find(START, 1)
-            raw = unescape(buf[1:j] if j > 0 else buf[1:])  # length, frame data, checksum
-            if len(raw) < 2:
-                if j < 0:
-                    break  # wait for the length field
-                self.malformed += 1
-                del buf[:j]
+            hit = taken.get(piece)  # _take_apart(piece), looked up here first (in a chain most pieces were)
+            raw, length, ok, source = hit if hit is not None else _take_apart(piece)
+            if source is not None and own is not None and source != own and length <= max_length and \
+                    len(raw) == length + 3:
+                # another agent's valid Receive Packet, whole and alone between its delimiters (a chain's reader
+                # gets N-1 of them for each of its own): what the checks below conclude, counted at once
+                self.foreign_frames += 1
                 continue
-            length = (raw[0] << 8) | raw[1]
-            if length == 0 or length > self.max_length:
+            if length < 0:  # not even the length field
+                if j == last:
+                    self._buf = b"\x7e" + piece  # wait for the length field
+                else:
+                    self.malformed += 1
+                continue
+            if length == 0 or length > max_length:
                 self.malformed += 1
-                if j < 0:
-                    buf.clear()
+                if j == last:
                     self._in_garbage = True  # the rest of this run is garbage
-                    break
-                del buf[:j]
                 continue
             end = length + 3
             if len(raw) < end:
-                if j < 0:
-                    break  # wait for the rest of the frame
-                self.malformed += 1  # truncated by the next start delimiter
-                del buf[:j]
+                if j == last:
+                    self._buf = b"\x7e" + piece  # wait for the rest of the frame
+                else:
+                    self.malformed += 1  # truncated by the next start delimiter
                 continue
-            payload = self._check(raw, end)
-            if payload is not None:
-                out.append(payload)
+            if source is not None and own is not None and source != own:
+                self.foreign_frames += 1  # _check's verdict on another agent's valid Receive Packet, without the call
+            else:
+                payload = self._check(raw, end, ok)
+                if payload is not None:
+                    out.append(payload)
             extra = len(raw) - end
             if extra:
                 self._garbage(extra)
-            if j < 0:
-                buf.clear()
-                break
-            del buf[:j]
         return out
 
-    def _check(self, raw: bytes, end: int) -> bytes | None:
-        # checksum: sum(frame data) + checksum == 0xFF (mod 256)
-        if sum(raw[2:end]) & 0xFF != 0xFF:
+    def _check(self, raw: bytes, end: int, ok: bool) -> bytes | None:
+        # ok: the checksum passed, sum(frame data) + checksum == 0xFF (mod 256)
+        if not ok:
             self.checksum_errors += 1
             return None
         if raw[2] != RECEIVE_PACKET:
