@@ -278,6 +278,11 @@ class FilterConfig(_Section):
     # the held input's error grows with its change: kappa (c_k - c_{k-1})^2 G G' added to the step's Q (radio rows;
     # 0: none): a leader that starts or ends a ramp makes the c held over that period wrong (docs/akf.md section 10.5)
     input_jump: NonNegFloat = 0.0
+    # (m/s^2)^2: while the radio aid is stale (no leader message within radio.timeout: c holds only the own
+    # acceleration), the leader's acceleration is unknown: adds stale_input_var G G' to each step's P (radio rows;
+    # 0: none). Without it a stop whose intent frame was lost is one the filter has no variance for
+    # (docs/campaign.md, the boundary of the default's envelope)
+    stale_input_var: NonNegFloat = 0.0
     # an echo timeout as the censored measurement "r > reach" (Tobit update, estimation/kf.py, and the
     # 8051's wg_akf.c); off unless a scenario sets it (paper does: docs/akf.md section 9)
     censor: bool = False

@@ -150,6 +150,11 @@ class KalmanFilter:
         Variance added to r each step, m^2, unscaled by q_scale (0: none):
         what integrating a speed measurement whose error is correlated over
         seconds costs the range, which a white R_u does not say.
+    stale_input_var : float
+        Variance of the leader's unknown acceleration, (m/s^2)^2, added as
+        stale_input_var G G^T to a step's P when no speed measurement
+        arrives (used if ``use_input`` and ``use_speed``: the radio aid is
+        stale, so c holds only the own acceleration; 0: none).
     input_jump : float
         kappa (used if ``use_input``): the prediction over the period just
         ended adds kappa (c_k - c_{k-1})^2 G G^T to its Q, unscaled, where
@@ -179,6 +184,7 @@ class KalmanFilter:
         input_var: float = 0.0,
         range_walk: float = 0.0,
         input_jump: float = 0.0,
+        stale_input_var: float = 0.0,
     ) -> None:
         Q = np.asarray(Q, dtype=float)
         if Q.shape != (3, 3):
@@ -193,6 +199,7 @@ class KalmanFilter:
         # input_var G G' + range_walk e0 e0': the unscaled floor of Q_k
         self.Q_input = (v * h * h + float(range_walk), v * h * T, 0.0, v * T * T, 0.0, 0.0)
         self.input_jump = float(input_jump) if use_input else 0.0
+        self.stale_input_var = float(stale_input_var) if (use_input and use_speed) else 0.0
         self.gate = math.inf if gate_prob is None else gate_threshold(gate_prob)
         self.max_rejects = int(max_rejects)
         self.use_input = use_input
@@ -290,6 +297,15 @@ class KalmanFilter:
             # the held input's error, kappa (c_k - c_{k-1})^2, enters like c itself, through G = [T^2/2, T, 0]
             d = c - self.c
             v = self.input_jump * d * d
+            T, h = self.T, self.h
+            P = self.P
+            P[0] += v * h * h
+            P[1] += v * h * T
+            P[3] += v * T * T
+        if self.stale_input_var and zu is None:
+            # no fresh leader message (the speed aid is missing with it): c holds the own acceleration only,
+            # and the leader's, unknown, enters through G like c itself
+            v = self.stale_input_var
             T, h = self.T, self.h
             P = self.P
             P[0] += v * h * h

@@ -50,7 +50,7 @@ def make_estimator(name: str, scn: Scenario, *, tuned_q: float | None = None):
     if name.endswith("-tobit"):
         return make_estimator(name[: -len("-tobit")], scn.with_overrides(**{"filter.censor": True}), tuned_q=tuned_q)
     radio = dict(use_input=True, use_speed=True, R_u=f.speed_var, input_var=f.input_var,
-                 range_walk=f.range_walk, input_jump=f.input_jump)
+                 range_walk=f.range_walk, input_jump=f.input_jump, stale_input_var=f.stale_input_var)
     Qp = q_paper(f.q_diag)
     akf = dict(order=f.order, xi_min=f.xi_min, forgetting=f.forgetting,
                s_min=f.s_min, s_max=f.s_max, memory=f.memory, rise=f.rise, window=f.window,
