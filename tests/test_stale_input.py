@@ -2,7 +2,8 @@
 
 The covariance step is checked by hand (P^- = Phi P Phi' + Q + v G G' only on a step without a speed
 measurement), and the two breaching runs of the envelope's boundary point
-(benchmarks/scenarios/paper_worst_point.toml, docs/campaign.md) keep r_safe with it.
+(benchmarks/scenarios/paper_worst_point.toml, docs/campaign.md; found when paper flew without it) keep
+r_safe with it.
 """
 
 import numpy as np
@@ -52,8 +53,9 @@ def test_range_only_filters_ignore_it():
 
 @pytest.mark.parametrize("seed", [283, 394])
 def test_the_boundary_points_breaches_keep_r_safe_with_it(seed):
-    scn = load_scenario("benchmarks/scenarios/paper_worst_point.toml")
-    base = run_closed_loop(scn, seed, duration=40.0).data["r_true"].min()
-    with_it = run_closed_loop(scn.with_overrides(**{"filter.stale_input_var": 4.0}), seed,
+    scn = load_scenario("benchmarks/scenarios/paper_worst_point.toml")  # paper's stale_input_var = 4
+    assert scn.filter.stale_input_var == load_scenario("paper").filter.stale_input_var == 4.0
+    without = run_closed_loop(scn.with_overrides(**{"filter.stale_input_var": 0.0}), seed,
                               duration=40.0).data["r_true"].min()
-    assert base < scn.guard.r_safe < with_it
+    with_it = run_closed_loop(scn, seed, duration=40.0).data["r_true"].min()
+    assert without < scn.guard.r_safe < with_it

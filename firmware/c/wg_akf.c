@@ -279,6 +279,13 @@ uint8_t wg_akf_update(uint8_t have_z, float z, float c, uint8_t have_zu, float z
         F.initialized = 1;
         return 1;
     }
+#if WG_STALE_VAR && WG_USE_SPEED
+    if (!have_zu) {  /* the radio aid stale: the leader's unknown acceleration, v G G' (kf.step stale_input_var) */
+        F.p[0] += WG_SV_HH;
+        F.p[1] += WG_SV_HT;
+        F.p[3] += WG_SV_TT;
+    }
+#endif
     if (have_z)
         F.rejected = gated_update(0, z, WG_R, &F.consecutive);
 #if WG_CENSOR && WG_USE_SPEED

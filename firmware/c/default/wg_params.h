@@ -47,6 +47,10 @@
 #define WG_TOBIT_B5 1.3302745f
 #define WG_TOBIT_K 0.05115568f
 #define WG_TOBIT_K2 2.5577838f
+#define WG_STALE_VAR 1
+#define WG_SV_HH 1e-04f
+#define WG_SV_HT 0.002f
+#define WG_SV_TT 0.04f
 #define WG_GUARD_ENABLED 1
 #define WG_R_WARN 12.0f
 #define WG_R_RELEASE 12.5f

@@ -140,8 +140,7 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
                                                 ("filter.range_walk", fc.range_walk, 0.0),
                                                 ("filter.input_split", fc.input_split, False),
                                                 ("filter.own_accel", fc.own_accel, "trigger"),
-                                                ("filter.input_jump", fc.input_jump, 0.0),
-                                                ("filter.stale_input_var", fc.stale_input_var, 0.0)) if v != off]
+                                                ("filter.input_jump", fc.input_jump, 0.0)) if v != off]
     if calib:
         raise UsageError(f"scenario {scn.name!r}: {', '.join(calib)} is not in the 8051 image yet "
                          "(docs/akf.md section 10): set the default")
@@ -186,6 +185,9 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
         "WG_SLOPE": _f32(slope),
     }
     d |= _censor_defines(f)
+    sv = f.stale_input_var  # kf.step: v G G' on a step without a speed measurement (the radio aid stale)
+    d |= {"WG_STALE_VAR": str(int(sv > 0.0)), "WG_SV_HH": _f32(sv * f.h * f.h), "WG_SV_HT": _f32(sv * f.h * f.T),
+          "WG_SV_TT": _f32(sv * f.T * f.T)}
     gc = scn.guard
     d |= {
         "WG_GUARD_ENABLED": str(int(guard_enabled)),

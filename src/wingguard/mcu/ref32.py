@@ -77,6 +77,9 @@ def akf_float32(params: FirmwareParams, vec: CycleVectors, sdcc: bool = True) ->
         REACH, HALF, TP, TK, TK2 = (const(k) for k in ("WG_CENSOR_REACH", "WG_CENSOR_HALF_TOF", "WG_TOBIT_P",
                                                      "WG_TOBIT_K", "WG_TOBIT_K2"))
         TB = [const(f"WG_TOBIT_B{i}") for i in range(1, 6)]
+    stale = d.get("WG_STALE_VAR") == "1" and use_speed
+    if stale:
+        SV_HH, SV_HT, SV_TT = (const(k) for k in ("WG_SV_HH", "WG_SV_HT", "WG_SV_TT"))
     zero, one, two = F(0.0), F(1.0), F(2.0)
     s, n = vec.stream, len(vec)
     out = {k: np.full(n, math.nan, dtype=np.float32) for k in ("r", "u", "a", "var_r", "q_scale")}
@@ -166,6 +169,10 @@ def akf_float32(params: FirmwareParams, vec: CycleVectors, sdcc: bool = True) ->
                 initialized = True
         else:
             st["c"] = c
+            if stale and not have_zu:  # wg_akf.c: the leader's unknown acceleration while the radio aid is stale
+                st["p00"] = st["p00"] + SV_HH
+                st["p01"] = st["p01"] + SV_HT
+                st["p11"] = st["p11"] + SV_TT
             if have_z:
                 y = z - st["x0"]
                 S = st["p00"] + R
