@@ -5,8 +5,10 @@
 
 Multilevel splitting over `paper`'s declared envelope collapsed onto one
 point (docs/campaign.md): the radio drops out 0.01 s before the leader's
-hard stop at 24 s, at 2.85 m/s^2, and there plain Monte Carlo breaches 2 of
-1,000 runs. This maps the neighbourhood of that point: for each cell, guarded
+hard stop at 24 s, at 2.85 m/s^2, and there plain Monte Carlo breached 2 of
+1,000 runs of the default as it was (``--set filter.stale_input_var=0``; the
+default now flies 4 and breached none of the same 1,000). This maps the
+neighbourhood of that point: for each cell, guarded
 runs with fresh seeds (run seeds 700000 + k, the same in every cell), the
 breach count with its exact (Clopper-Pearson) 95% interval, and the margin
 min r - r_safe (median, 1st percentile, minimum). ``--set KEY=VALUE`` changes
