@@ -11,7 +11,11 @@ that FAILSAFE brakes to a stop at ``control.evade_decel`` while "blind":
 
 * ``stop``: the track lost (no range for ``range_timeout`` or its variance
   above ``var_bound``) and the radio silent for ``radio_timeout``;
-* ``closing``: the same, and the estimate closing (u_hat < 0).
+* ``closing``: the same, and the estimate closing (u_hat < 0);
+* ``limit``: no stop, a speed limit while blind: the speed the wingman can
+  still shed at ``evade_decel * stop_share`` within the room a stopped
+  leader at the estimate of the cycle it went blind leaves, r_hat - r_safe
+  - 0.5 m less the distance driven blind since: v <= sqrt(2 a room).
 
 It prints that run's minimum separation with and without the stop, then
 runs ``benchmarks/outage_recovery.py paper --rows outage`` with it: the
@@ -23,6 +27,7 @@ changes the shipped firmware or the 8051 image.
 from __future__ import annotations
 
 import argparse
+import math
 import runpy
 import sys
 from pathlib import Path
@@ -37,19 +42,31 @@ def _install(variant: str) -> None:
     import wingguard.guard.logic as gl
 
     blind = [False]
+    room = {"r0": math.nan, "driven": 0.0, "r_safe": 10.0, "share": 1.0}
     update, failsafe = gl.Guard.update, ap.Autopilot.failsafe
 
     def guard_update(self, t, r, u, a, var_r, range_age, radio_age, *args, **kw):
         c = self.cfg
         lost = range_age > c.range_timeout + gl.TIME_EPS or var_r > c.var_bound
-        blind[0] = lost and radio_age > c.radio_timeout + gl.TIME_EPS and (variant == "stop" or u < 0.0)
+        now = lost and radio_age > c.radio_timeout + gl.TIME_EPS and (variant != "closing" or u < 0.0)
+        if now and not blind[0]:  # gone blind this cycle: the room a stopped leader at r_hat leaves
+            room.update(r0=r if r == r else c.r_warn, driven=0.0, r_safe=c.r_safe, share=c.stop_share)
+        blind[0] = now
         return update(self, t, r, u, a, var_r, range_age, radio_age, *args, **kw)
 
     def autopilot_failsafe(self, leader, age, x, y, heading):
-        if blind[0]:
-            return self._ramp(0.0, 0.0, self.cfg.evade_decel), self._steer(leader, age, x, y, heading,
-                                                                         self.cfg.formation_max_yaw_rate)
-        return failsafe(self, leader, age, x, y, heading)
+        c = self.cfg
+        if not blind[0]:
+            return failsafe(self, leader, age, x, y, heading)
+        w = self._steer(leader, age, x, y, heading, c.formation_max_yaw_rate)
+        if variant != "limit":
+            return self._ramp(0.0, 0.0, c.evade_decel), w
+        room["driven"] += self.v_ref * self.T
+        left = room["r0"] - room["r_safe"] - 0.5 - room["driven"]
+        v_lim = math.sqrt(2.0 * c.evade_decel * room["share"] * left) if left > 0.0 else 0.0
+        target = min(self.v_ref, c.failsafe_speed, v_lim)
+        down = c.evade_decel if v_lim < self.v_ref else c.formation_max_decel
+        return self._ramp(target, c.formation_max_accel, down), w
 
     gl.Guard.update, ap.Autopilot.failsafe = guard_update, autopilot_failsafe
 
@@ -64,7 +81,7 @@ def _breach_run_min() -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--variant", choices=("stop", "closing"), default="stop")
+    ap.add_argument("--variant", choices=("stop", "closing", "limit"), default="stop")
     ap.add_argument("--seeds", type=int, default=100, help="seeds of the outage acceptance (default 100)")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
