@@ -15,7 +15,11 @@ that FAILSAFE brakes to a stop at ``control.evade_decel`` while "blind":
 * ``limit``: no stop, a speed limit while blind: the speed the wingman can
   still shed at ``evade_decel * stop_share`` within the room a stopped
   leader at the estimate of the cycle it went blind leaves, r_hat - r_safe
-  - 0.5 m less the distance driven blind since: v <= sqrt(2 a room).
+  - 0.5 m less the distance driven blind since: v <= sqrt(2 a room);
+* ``steer``: no stop and no limit; with the broadcast stale, every mode
+  steers onto the bearing from the own fix to the leader's last position
+  extrapolated along its heading at its last speed and commanded
+  acceleration until it would stop (instead of the last line of sight).
 
 It prints that run's minimum separation with and without the stop, then
 runs ``benchmarks/outage_recovery.py paper --rows outage`` with it: the
@@ -68,6 +72,20 @@ def _install(variant: str) -> None:
         down = c.evade_decel if v_lim < self.v_ref else c.formation_max_decel
         return self._ramp(target, c.formation_max_accel, down), w
 
+    if variant == "steer":
+        bearing = ap.Autopilot.bearing
+
+        def autopilot_bearing(self, leader, age, x, y, heading):
+            if leader is None or age <= self.fresh:
+                return bearing(self, leader, age, x, y, heading)
+            v, acc = leader.speed, leader.accel_cmd
+            t = age if acc >= 0.0 or v + acc * age >= 0.0 else v / -acc  # it stops at v / -a
+            d = v * t + 0.5 * acc * t * t
+            dx, dy = leader.x + d * math.cos(leader.heading) - x, leader.y + d * math.sin(leader.heading) - y
+            self._bearing_now = ap.wrap(math.atan2(dy, dx) - heading) if dx * dx + dy * dy > 1.0 else 0.0
+
+        ap.Autopilot.bearing = autopilot_bearing
+        return
     gl.Guard.update, ap.Autopilot.failsafe = guard_update, autopilot_failsafe
 
 
@@ -81,7 +99,7 @@ def _breach_run_min() -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--variant", choices=("stop", "closing", "limit"), default="stop")
+    ap.add_argument("--variant", choices=("stop", "closing", "limit", "steer"), default="stop")
     ap.add_argument("--seeds", type=int, default=100, help="seeds of the outage acceptance (default 100)")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
