@@ -121,17 +121,31 @@ def test_recover_brakes_with_the_leader():
     assert v == pytest.approx(3.0 - 3.5 * 0.1)  # never beyond the evasion's authority
 
 
-def test_stale_steering_holds_the_last_line_of_sight():
-    ap = Autopilot(ControlConfig(), RobotConfig(), 15.0, 0.1, v0=2.0, fresh=0.5)
-    ld = LeaderState(0.0, 10.0, 10.0, 0.0, 2.0, 0.0, 0, 0)  # 45 deg to the left of the origin
-    for _ in range(60):
-        ap.bearing(ld, 0.0, 0.0, 0.0, 0.0)
-        ap._steer(ld, 0.0, 0.0, 0.0, 0.0, 1.0)
-    assert ap._los == pytest.approx(math.pi / 4, abs=1e-6)
-    # 20 s later the stale broadcast, extrapolated, would point at (50, 10); the hold keeps 45 deg
+def test_stale_steering_extrapolates_over_the_aid_timeout_only():
+    fresh = 0.5
+    ap = Autopilot(ControlConfig(), RobotConfig(), 15.0, 0.1, v0=2.0, fresh=fresh)
+    ld = LeaderState(0.0, 10.0, 10.0, 0.0, 2.0, 0.0, 0, 0)  # heading east at 2 m/s from (10, 10)
+    # fresh, 0.3 s old: the line of sight to (10.6, 10)
+    ap.bearing(ld, 0.3, 0.0, 0.0, 0.0)
+    assert ap._bearing_now == pytest.approx(math.atan2(10.0, 10.6), abs=1e-12)
+    # 20 s stale: extrapolated over 0.5 s only, to (11, 10), not to (50, 10) along the old heading
     ap.bearing(ld, 20.0, 0.0, 0.0, 0.0)
-    w = ap._steer(ld, 20.0, 0.0, 0.0, 0.0, 1.0)
-    assert w == pytest.approx(ap.cfg.k_heading * math.pi / 4, rel=1e-6)
+    assert ap._bearing_now == pytest.approx(math.atan2(10.0, 11.0), abs=1e-12)
+    ap.bearing(ld, 20.0, 0.0, 0.0, 0.3)  # less the own heading
+    assert ap._bearing_now == pytest.approx(math.atan2(10.0, 11.0) - 0.3, abs=1e-12)
+
+
+def test_the_second_boundarys_run_keeps_the_leader_in_the_cone():
+    """Run 11002993 over paper's envelope (docs/campaign.md): with the last fresh line of sight held, the stopped
+    leader left the ranger's cone with the radio out and the wingman breached by 2 m; steering onto the leader's
+    line, its echoes return and it keeps r_safe."""
+    from wingguard.config import apply_search_point, load_scenario
+    from wingguard.sim.runner import run_closed_loop
+
+    point = {"leader.decel": 1.9599750046911963, "radio.loss_good": 0.25303410753203875,
+             "radio.outage_start": 22.359141752624605, "radio.outage_length": 7.369903292298153}
+    scn = apply_search_point(load_scenario("paper"), point)
+    assert run_closed_loop(scn, 11002993, duration=40.0).data["r_true"].min() > scn.guard.r_safe
 
 
 def _series(r, T=0.1, mode=None, man=None):

@@ -17,14 +17,13 @@ WG_XDATA float wg_beta, wg_d2;  /* line of sight, shared with the autopilot's be
 uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
 {
     float age, vl, h, ch, sh, dx, dy, cl, sl, cw, sw, vt, geo;
-    if (!leader || age_ms > WG_AID_TIMEOUT_MS) {
+    if (!leader) {
         *c = -wg_in.own_accel;
         return 0;
     }
-    age = (float)age_ms * 0.001f;
-    vl = wg_in.lspeed + wg_in.laccel * age;
-    if (vl < 0.0f && wg_in.lspeed >= 0.0f)
-        vl = 0.0f;
+    /* the line of sight to the broadcast position extrapolated over the age, a stale one over the aid
+     * timeout only: the aids' and, fresh or stale, the autopilot's bearing (Autopilot.bearing) */
+    age = (float)(age_ms < WG_AID_TIMEOUT_MS ? age_ms : WG_AID_TIMEOUT_MS) * 0.001f;
     h = wg_in.lheading;
     ch = cosf(h);
     sh = sinf(h);
@@ -32,6 +31,13 @@ uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
     dy = wg_in.ly + wg_in.lspeed * sh * age - wg_in.y;
     wg_d2 = dx * dx + dy * dy;
     wg_beta = wg_d2 > 1.0f ? atan2f(dy, dx) : wg_in.heading;
+    if (age_ms > WG_AID_TIMEOUT_MS) {
+        *c = -wg_in.own_accel;
+        return 0;
+    }
+    vl = wg_in.lspeed + wg_in.laccel * age;
+    if (vl < 0.0f && wg_in.lspeed >= 0.0f)
+        vl = 0.0f;
     cl = cosf(h - wg_beta);
     sl = sinf(h - wg_beta);
     cw = cosf(wg_in.heading - wg_beta);

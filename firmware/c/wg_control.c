@@ -20,15 +20,11 @@ static WG_XDATA struct {
     float evade_heading;  /* rad */
     float bearing_err;    /* rad, low-passed bearing error to the leader */
     float bearing_now;    /* rad, this cycle's bearing error (wg_ap_bearing) */
-    float los;            /* rad, line of sight at the last fresh fix */
-    uint8_t have_los;
 } ap, s_ap;  /* s_ap: the copy for the compute-ahead of the no-echo branch (wg_main.c) */
 #define v_ref ap.v_ref
 #define evade_heading ap.evade_heading
 #define bearing_err ap.bearing_err
 #define bearing_now ap.bearing_now
-#define los ap.los
-#define have_los ap.have_los
 WG_XDATA float wg_radio_r;            /* m, radio range, valid if wg_out.aid_fresh */
 
 void wg_ap_init(void)
@@ -77,20 +73,16 @@ static float ramp(float target, float up_T, float down_T)
 }
 
 /* This cycle's bearing error to the leader (Autopilot.bearing), once per cycle during the echo wait.
- * Fresh broadcast: the radio aids' line of sight (0 within 1 m) minus own heading, kept as los, and
- * the radio range; stale: the kept line of sight minus the heading (0 if there never was one). */
+ * The radio aids' line of sight (wg_beta, wg_d2: fresh, to the broadcast position extrapolated over the age;
+ * stale, to where the broadcast puts the leader now or where it stopped) minus own heading (0 within 1 m),
+ * and the radio range if fresh. */
 void wg_ap_bearing(uint8_t leader)
 {
     if (!leader)
         return;
-    if (wg_out.aid_fresh) {
-        bearing_now = wg_d2 > 1.0f ? wg_wrap(wg_beta - wg_in.heading) : 0.0f;
-        los = wg_in.heading + bearing_now;
-        have_los = 1;
+    bearing_now = wg_d2 > 1.0f ? wg_wrap(wg_beta - wg_in.heading) : 0.0f;
+    if (wg_out.aid_fresh)
         wg_radio_r = wg_root(wg_d2);
-    } else {
-        bearing_now = have_los ? wg_wrap(los - wg_in.heading) : 0.0f;
-    }
 }
 
 static float steer(uint8_t leader, float limit)

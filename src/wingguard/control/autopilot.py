@@ -62,8 +62,7 @@ class Autopilot:
     def __init__(self, cfg: ControlConfig, robot: RobotConfig, desired: float, T: float, v0: float,
                  fresh: float = math.inf) -> None:
         self.cfg = cfg
-        self.fresh = fresh  # s: a broadcast older than this is not extrapolated for steering (filter.aid_timeout)
-        self._los = math.nan  # rad, line of sight to the leader at the last fresh fix
+        self.fresh = fresh  # s: a broadcast is extrapolated for steering over this at most (filter.aid_timeout)
         self.D = desired
         self.T = T
         self.v_max = robot.max_wheel_speed
@@ -83,22 +82,20 @@ class Autopilot:
     def bearing(self, leader: LeaderState | None, age: float, x: float, y: float, heading: float) -> None:
         """This cycle's bearing error to the leader (once per cycle, as the 8051's ``wg_ap_bearing``).
 
-        Fresh broadcast: the line of sight to its position extrapolated over ``age`` (0 within 1 m, as the
-        radio aids' bearing), minus the own heading, and that line of sight is kept. Stale: the kept line
-        of sight minus the heading (0 if there never was one).
+        The line of sight to the broadcast position extrapolated along its heading over ``age`` (0 within
+        1 m, as the radio aids' bearing), minus the own heading; a stale broadcast is extrapolated over
+        ``fresh`` (``filter.aid_timeout``) only, the furthest the aids ever take it. Extrapolated over its
+        whole age, a stale broadcast pointed the ranger away from a leader turning in an S-curve;
+        holding the last fresh line of sight instead turned it 10-14 deg off a leader that had stopped
+        with the radio out, from a wingman off its line (docs/campaign.md, the second boundary). A point
+        on the leader's line just past its last fix does neither.
         """
         if leader is None:
             return
-        if age <= self.fresh:
-            dx = leader.x + leader.speed * math.cos(leader.heading) * age - x
-            dy = leader.y + leader.speed * math.sin(leader.heading) * age - y
-            err = wrap(math.atan2(dy, dx) - heading) if dx * dx + dy * dy > 1.0 else 0.0
-            self._los = heading + err
-        elif self._los == self._los:
-            err = wrap(self._los - heading)
-        else:
-            err = 0.0
-        self._bearing_now = err
+        t = age if age < self.fresh else self.fresh
+        dx = leader.x + leader.speed * math.cos(leader.heading) * t - x
+        dy = leader.y + leader.speed * math.sin(leader.heading) * t - y
+        self._bearing_now = wrap(math.atan2(dy, dx) - heading) if dx * dx + dy * dy > 1.0 else 0.0
 
     def _steer(self, leader: LeaderState | None, age: float, x: float, y: float, heading: float,
                limit: float) -> float:
