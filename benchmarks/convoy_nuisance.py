@@ -26,6 +26,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
 
+from wingguard.campaign.spec import parse_overrides
 from wingguard.config import load_scenario
 from wingguard.progress import Progress
 from wingguard.sim.runner import run_closed_loop
@@ -33,15 +34,6 @@ from wingguard.sim.summary import summarize
 from wingguard.types import Mode
 
 START_UP = 3.0  # s
-
-
-def _value(v: str):
-    for cast in (int, float):
-        try:
-            return cast(v)
-        except ValueError:
-            pass
-    return v
 
 
 def _one(job):
@@ -82,17 +74,12 @@ def main() -> int:
                     help="scenario override, e.g. guard.trigger=probabilistic (repeatable)")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     args = ap.parse_args()
-    overrides = {}
-    for item in args.set:
-        key, sep, val = item.partition("=")
-        if not sep or not key:
-            print(f"convoy_nuisance: --set {item!r}: expected KEY=VALUE", file=sys.stderr)
-            return 2
-        overrides[key] = _value(val)
     try:
+        overrides = parse_overrides(args.set)
         load_scenario(args.scenario).with_overrides(**overrides)
     except Exception as exc:  # one line naming what was wrong, never a traceback
-        print(f"convoy_nuisance: {args.scenario} with {overrides}: {exc}".splitlines()[0], file=sys.stderr)
+        print(f"convoy_nuisance: {args.scenario} with {' '.join(args.set)}: {exc}".splitlines()[0],
+              file=sys.stderr)
         return 2
     print("command: python benchmarks/convoy_nuisance.py " + " ".join(sys.argv[1:]))
     jobs = [(args.scenario, overrides, s) for s in range(args.seeds)]

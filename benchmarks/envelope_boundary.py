@@ -18,13 +18,16 @@ the scenario first (e.g. the trigger), so two rules compare on the same seeds.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import numpy as np
 
 from wingguard.campaign.search.evaluate import Evaluator
+from wingguard.campaign.spec import parse_overrides
 from wingguard.campaign.stats import clopper_pearson
-from wingguard.config import load_scenario
+from wingguard.config import ScenarioError, load_scenario
+from wingguard.errors import UsageError
 
 SEED_BASE = 700_000
 
@@ -46,14 +49,12 @@ def main() -> None:
                     help="a scenario override applied first (repeatable), e.g. guard.trigger=probabilistic")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
-    over = {}
-    for item in args.set:
-        key, _, value = item.partition("=")
-        try:
-            over[key] = float(value)
-        except ValueError:
-            over[key] = value
-    scn = load_scenario(args.scenario).with_overrides(**over)
+    try:
+        over = parse_overrides(args.set)
+        scn = load_scenario(args.scenario).with_overrides(**over)
+    except (UsageError, ScenarioError) as exc:  # one line naming what was wrong, never a traceback
+        print(f"envelope_boundary: {exc}".splitlines()[0], file=sys.stderr)
+        sys.exit(2)
     cells = [(d, s) for d in args.decel for s in args.start]
     jobs = [(i * args.runs + k, {"leader.decel": d, "radio.loss_good": args.loss, "radio.outage_start": s,
                                  "radio.outage_length": args.length}, SEED_BASE + k)

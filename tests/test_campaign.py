@@ -8,7 +8,7 @@ import pytest
 from scipy.stats import binomtest
 
 from wingguard.campaign.runner import run_campaign
-from wingguard.campaign.spec import apply_point, build_points, parse_sweeps
+from wingguard.campaign.spec import apply_point, build_points, parse_overrides, parse_sweeps
 from wingguard.campaign.stats import bootstrap_risk_ratio, classify_alert, clopper_pearson, clopper_pearson_upper
 from wingguard.campaign.store import ResultStore
 from wingguard.cli import main
@@ -71,6 +71,17 @@ def test_sweep_parsing_and_maneuver_shorthand():
     assert s.sensor.noise_var == 2 and all(m.decel == 1.5 for m in s.leader.maneuvers if m.kind == "stop")
     with pytest.raises(Exception, match="noise_var"):
         apply_point(scn, (("sensor.noise_var", -1.0),))
+
+
+def test_set_overrides_are_typed_as_sweep_values():
+    from wingguard.errors import UsageError
+
+    got = parse_overrides(["guard.trigger=predictive", "formation.wingmen=8", "filter.censor=false", "x.y= 0.5 "])
+    assert got == {"guard.trigger": "predictive", "formation.wingmen": 8, "filter.censor": False, "x.y": 0.5}
+    assert type(got["formation.wingmen"]) is int
+    for bad in ("bogus", "=3", "guard.trigger="):
+        with pytest.raises(UsageError, match="expected KEY=VALUE"):
+            parse_overrides([bad])
 
 
 def _strip(summary):

@@ -63,6 +63,18 @@ def parse_sweeps(specs: list[str]) -> list[tuple[str, list]]:
     return out
 
 
+def parse_overrides(items: list[str], flag: str = "--set") -> dict:
+    """``["guard.trigger=predictive", "formation.wingmen=8"]`` -> ``{"guard.trigger": "predictive", ...}``:
+    one value per key, typed as a ``--sweep`` value is."""
+    out = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            raise UsageError(f"{flag} {item!r}: expected KEY=VALUE (e.g. guard.trigger=predictive)")
+        out[key.strip()] = _parse_value(value.strip())
+    return out
+
+
 def apply_point(scn: Scenario, overrides) -> Scenario:
     """The scenario with one point's overrides, validated."""
     plain, data = {}, None
