@@ -293,19 +293,16 @@ class KalmanFilter:
             self._after_update(True)
             return
         self.predict(self.c)  # the known acceleration held over the last period
+        # input errors that enter like c itself, through G = [T^2/2, T, 0]: the held input's, kappa (c_k - c_{k-1})^2
+        # (input_jump), and with no fresh leader message (the speed aid is missing with it) the leader's unknown
+        # acceleration (stale_input_var), c then holding the own acceleration only
+        v = 0.0
         if self.input_jump:
-            # the held input's error, kappa (c_k - c_{k-1})^2, enters like c itself, through G = [T^2/2, T, 0]
             d = c - self.c
             v = self.input_jump * d * d
-            T, h = self.T, self.h
-            P = self.P
-            P[0] += v * h * h
-            P[1] += v * h * T
-            P[3] += v * T * T
-        if self.stale_input_var and zu is None:
-            # no fresh leader message (the speed aid is missing with it): c holds the own acceleration only,
-            # and the leader's, unknown, enters through G like c itself
-            v = self.stale_input_var
+        if zu is None:
+            v += self.stale_input_var
+        if v:
             T, h = self.T, self.h
             P = self.P
             P[0] += v * h * h
