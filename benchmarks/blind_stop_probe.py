@@ -21,7 +21,10 @@ that FAILSAFE brakes to a stop at ``control.evade_decel`` while "blind":
   extrapolated along its heading at its last speed and commanded
   acceleration until it would stop (instead of the last line of sight).
 
-It prints that run's minimum separation with and without the stop, then
+The table in docs/campaign.md was measured on 88b4fb9, when FAILSAFE still held the last fresh line of
+sight; on today's code (a stale broadcast extrapolated over the aid timeout, which closed that boundary)
+the variants sit on top of that steering, and ``steer`` replaces it. It prints that run's minimum
+separation with and without the variant, then
 runs ``benchmarks/outage_recovery.py paper --rows outage`` with it: the
 stop's price is the recovery from a 10 s outage (issue 12's "formation back
 within 15 s of the radio's return" in >= 95% of seeds). Nothing here
