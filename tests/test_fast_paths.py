@@ -320,6 +320,53 @@ def test_radio_channel_is_shared_channel_with_one_link(seed, loss, corrupt, outa
     assert fast.receive(t + 10.0) == ref.receive(t + 10.0, 1)
 
 
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), loss=st.floats(0.0, 0.5), corrupt=st.floats(0.0, 0.5),
+       events=st.lists(st.tuples(st.integers(0, 2), st.floats(0.0, 0.02), st.binary(min_size=0, max_size=40)),
+                       min_size=1, max_size=40),
+       reads=st.lists(st.floats(0.0, 0.004), min_size=1, max_size=80))
+def test_shared_channel_uart_gives_every_byte_whose_period_has_ended(seed, loss, corrupt, events, reads):
+    """The UART model, restated here: a receiver has read, by t, the bytes of each frame it received whose byte
+    periods ended (floor((t - start) baud/10 + 1e-6) of them), frames in arrival order, a frame a later collision
+    cancelled before any of it was read skipped. The channel's reads at any times, whole or mid-frame, give that."""
+    cfg = load_scenario("paper").radio.model_copy(update={"loss_good": loss, "corrupt_prob": corrupt})
+    rngs = {(j, i): np.random.default_rng([seed, j, i]) for j in range(3) for i in range(1, 3) if i != j}
+    ch = SharedChannel(cfg, rngs, [100, 101, 102])
+    t, schedule = 0.0, {1: [], 2: []}
+    for tx, gap, payload in events:
+        t += gap
+        before = {rx: len(ch._rx_queue[rx]) for rx in (1, 2)}
+        ch.send(t, payload, tx)
+        for rx in (1, 2):
+            schedule[rx] += list(ch._rx_queue[rx])[before[rx]:]  # the frames this send put on rx's UART
+    bps = cfg.baud / 10
+    got = {1: b"", 2: b""}
+    t_read = 0.0
+    for gap in reads + [10.0]:
+        t_read += gap
+        for rx in (1, 2):
+            got[rx] += ch.receive(t_read, rx)
+    for rx in (1, 2):  # all read by the last time (10 s after the last send): every frame not cancelled, whole
+        assert got[rx] == b"".join(it[1] for it in schedule[rx] if not it[3])
+    # and at every intermediate time the count follows the byte-period rule (a second channel, the same draws)
+    ch2 = SharedChannel(cfg, {k: np.random.default_rng([seed, *k]) for k in rngs}, [100, 101, 102])
+    t = 0.0
+    for tx, gap, payload in events:
+        t += gap
+        ch2.send(t, payload, tx)
+    # reads ~2 ms apart, inside frames (a 40-byte Receive Packet takes ~5 ms at 115200 baud), and a third of a
+    # byte period before and after each frame's last byte ends
+    times = list(np.cumsum(reads)) + [it[4] + d / bps for rx in (1, 2) for it in schedule[rx] for d in (-0.3, 0.3)]
+    for t_read in sorted(times):
+        for rx in (1, 2):
+            data = ch2.receive(t_read, rx)
+            expect = sum(min(len(it[1]), max(0, int((t_read - it[0]) * bps + 1e-6)))
+                         for it in schedule[rx] if not it[3])
+            got_so_far = got.setdefault(("n", rx), 0) + len(data)
+            got[("n", rx)] = got_so_far
+            assert got_so_far == expect  # (every send came first: the cancelled frames were so before any read)
+
+
 # -- the world's navigation noise: the draws and sums of direct numpy calls -------------------------
 
 def test_navigation_readings_are_the_direct_draws():

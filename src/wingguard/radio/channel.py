@@ -63,7 +63,10 @@ PHY_OVERHEAD = 6  # bytes: preamble 4, SFD 1, PHR 1
 MAC_OVERHEAD = 17  # bytes: frame control 2, seq 1, dest PAN 2, dest short 2, source 64-bit 8, FCS 2
 UART_BITS_PER_BYTE = 10  # 8N1: start bit, 8 data bits, stop bit
 CCA_TIME = 320e-6  # s: a frame is heard by carrier sense only this long after it started (8-symbol CCA + 12-symbol turnaround at 16 us)
-_LINK_BLOCK = 64  # frames of random draws fetched at once per link (a chain has ~N^2 links)
+# frames of random draws fetched at once, over all links together: each link fetches its share (at least 16). A pair's
+# one link fetches 256 frames a call; a chain of 8 (72 links) 16 each, where 64 each cost more in cache misses on
+# the rows held than they saved in calls (benchmarks/convoy_speed.py). Any block size gives the same stream.
+_DRAWS_HELD = 1024
 _EPS = 1e-6  # byte periods of slack when counting the bytes delivered by t
 
 
@@ -98,29 +101,32 @@ def frame_latency(payload_len: int, baud: float, air_bitrate: float) -> float:
 
 
 class _Link:
-    """One directed radio link (transmitter -> receiver): its loss chain and its random draws."""
+    """One directed radio link (transmitter -> receiver): its loss chain and its random draws.
 
-    __slots__ = ("rng", "draws", "bad", "lost", "corrupted", "delivered")
+    It keeps no counts of its own: the channel counts frames over all links
+    (``sent``, ``lost``, ``delivered``, ...), which is what runs report.
+    """
 
-    def __init__(self, rng: np.random.Generator) -> None:
-        self.rng, self.draws, self.bad = rng, [], False
-        self.lost = self.corrupted = self.delivered = 0
+    __slots__ = ("rng", "draws", "bad", "block")
 
-    @property
-    def sent(self) -> int:
-        """Frames sent on this link: each is lost or delivered (corrupted ones among the delivered)."""
-        return self.lost + self.delivered
+    def __init__(self, rng: np.random.Generator, block: int = 64) -> None:
+        self.rng, self.draws, self.bad, self.block = rng, [], False, block
 
     def drop_drawn(self) -> None:
         """Forget the rows fetched ahead: the next frame refills from the generator."""
         self.draws = []
 
+    def refill(self) -> list[list[float]]:
+        """Fetch the next block of rows (the next frame's row last); returns ``draws``."""
+        # one row per frame: GE transition, loss, access delay, corruption, byte position, mask; the stream is
+        # the same in any block size: rows are drawn in order
+        draws = self.draws = self.rng.random((self.block, 6)).tolist()
+        draws.reverse()
+        return draws
+
     def next_draws(self) -> list[float]:
-        # one row per frame: GE transition, loss, access delay, corruption, byte position, mask
-        if not self.draws:  # the stream is the same in any block size: rows are drawn in order
-            self.draws = self.rng.random((_LINK_BLOCK, 6)).tolist()
-            self.draws.reverse()
-        return self.draws.pop()
+        """The next frame's row of draws."""
+        return (self.draws or self.refill()).pop()
 
 
 class SharedChannel:
@@ -161,9 +167,14 @@ class SharedChannel:
         self.cfg = cfg
         self.addresses = addresses
         self.links: dict[int, list[tuple[int, _Link]]] = {}
+        block = min(256, max(16, _DRAWS_HELD // max(1, len(rngs))))
         for (tx, rx), rng in rngs.items():
-            self.links.setdefault(tx, []).append((rx, _Link(rng)))
+            self.links.setdefault(tx, []).append((rx, _Link(rng, block)))
         n = len(addresses)
+        self._rx_queue: list[deque] = [deque() for _ in range(n)]  # [start, bytes, read, cancelled, end]
+        # the fan-out of each transmitter's frame: (receiver, its link, that receiver's queue's append)
+        self._fanout = {tx: [(rx, link, self._rx_queue[rx].append) for rx, link in links]
+                        for tx, links in self.links.items()}
         self._byte_time = UART_BITS_PER_BYTE / cfg.baud
         self._bytes_per_s = cfg.baud / UART_BITS_PER_BYTE
         self._air_time: dict[int, float] = {}
@@ -172,7 +183,6 @@ class SharedChannel:
         self._own_air_free = [0.0] * n  # s, node's own last frame off the air
         self._air: deque[list] = deque()  # [start, end, tx, rx items] of recent frames on the air
         self._rx_free = [0.0] * n
-        self._rx_queue: list[deque] = [deque() for _ in range(n)]  # [start, bytes, read, cancelled]
         self.sent_by = [0] * n
         self.sent = 0
         self.collisions = 0  # frames lost to an overlap on the air
@@ -218,9 +228,7 @@ class SharedChannel:
     def send(self, t: float, payload: bytes, tx: int = 0) -> None:
         """Node ``tx`` writes ``payload`` as a Transmit Request on its UART at ``t`` (s, non-decreasing)."""
         cfg = self.cfg
-        links = self.links.get(tx, ())
-        # each link's row of draws for this frame (its own generator: the links' order of fetching is free)
-        rows = [link.draws.pop() if link.draws else link.next_draws() for _, link in links]
+        fanout = self._fanout.get(tx, ())
         payload = bytes(payload)
         psum = sum(payload)  # both frames' checksums take it
         seq = self.sent_by[tx]
@@ -234,7 +242,11 @@ class SharedChannel:
         air = self._air_time.get(n)
         if air is None:
             air = self._air_time[n] = air_time(n, cfg.air_bitrate)
-        u_access = rows[0][2] if rows else 0.0
+        if fanout:  # the backoff is the first link's draw: its row, looked at here, is popped in the loop below
+            first = fanout[0][1]
+            u_access = (first.draws or first.refill())[-1][2]
+        else:
+            u_access = 0.0
         air_q = self._air
         while air_q and air_q[0][1] <= t:
             # off the air before this send: a frame sent now or later starts at t or after (the carrier sense
@@ -261,16 +273,18 @@ class SharedChannel:
         dead = collided or outage  # lost at every receiver (after each link's loss chain has moved on)
         p_gb, p_bg, loss_good, loss_bad, corrupt_prob = (cfg.p_good_to_bad, cfg.p_bad_to_good, cfg.loss_good,
                                                          cfg.loss_bad, cfg.corrupt_prob)
-        rx_free, rx_queue, byte_time = self._rx_free, self._rx_queue, self._byte_time
+        rx_free, byte_time = self._rx_free, self._byte_time
         corrupted = 0
         latency_sum, done = self._latency_sum, None  # latencies summed in delivery order, as one by one
         frame = None  # the Receive Packet, built for the first delivery (a corrupted copy has its length)
         frame_time = 0.0  # s its bytes take on a receiver's UART
-        for (rx, link), (u_ge, u_loss, _, u_corrupt, u_pos, u_mask) in zip(links, rows):
+        for rx, link, enqueue in fanout:
+            # each link's row of draws for this frame (its own generator: the links' order of fetching is free)
+            draws = link.draws
+            u_ge, u_loss, _, u_corrupt, u_pos, u_mask = draws.pop() if draws else link.next_draws()
             # Gilbert-Elliott transition, then the loss draw with the new state's probability
             bad = link.bad = u_ge >= p_bg if link.bad else u_ge < p_gb
             if dead or u_loss < (loss_bad if bad else loss_good):
-                link.lost += 1
                 continue
             if frame is None:
                 frame = rx_frame_of_sum(payload, psum, self.addresses[tx])
@@ -278,20 +292,18 @@ class SharedChannel:
             if u_corrupt < corrupt_prob:
                 i = int(u_pos * len(frame))
                 rx_bytes = frame[:i] + bytes((frame[i] ^ (1 + int(u_mask * 255)),)) + frame[i + 1:]
-                link.corrupted += 1
                 corrupted += 1
             else:
                 rx_bytes = frame
             free = rx_free[rx]
             begin = free if free > end else end  # max(end, free)
             done = rx_free[rx] = begin + frame_time
-            item = [begin, rx_bytes, 0, False]
-            rx_queue[rx].append(item)
+            item = [begin, rx_bytes, 0, False, done]
+            enqueue(item)
             items.append(item)
-            link.delivered += 1
             latency_sum += done - t
         delivered = 0 if items is None else len(items)  # every frame delivered is in items (none if it collided)
-        lost = len(links) - delivered
+        lost = len(fanout) - delivered
         self.lost += lost
         self.lost_outage += outage * lost
         self.corrupted += corrupted
@@ -309,8 +321,14 @@ class SharedChannel:
         bps, eps, popleft, take = self._bytes_per_s, _EPS, queue.popleft, chunks.append
         while queue:
             item = queue[0]
-            start, data, done, cancelled = item
+            start, data, done, cancelled, stop = item
             if cancelled and not done:
+                popleft()
+                continue
+            if t >= stop and not done:
+                # all of it: (t - start) * bps + eps >= len(data) follows from t >= stop = start + len(data) / bps,
+                # the floats' rounding (~1e-10 byte periods at t ~ 1e4 s) being far inside the 1e-6 of slack
+                take(data)
                 popleft()
                 continue
             n = int((t - start) * bps + eps)
@@ -406,7 +424,6 @@ class RadioChannel(SharedChannel):
         else:
             link.bad = u_ge < cfg.p_good_to_bad
         if outage or u_loss < (cfg.loss_bad if link.bad else cfg.loss_good):
-            link.lost += 1
             self.lost += 1
             self.lost_outage += outage
             return
@@ -414,13 +431,11 @@ class RadioChannel(SharedChannel):
         if u_corrupt < cfg.corrupt_prob:
             i = int(u_pos * len(rx_bytes))
             rx_bytes = rx_bytes[:i] + bytes((rx_bytes[i] ^ (1 + int(u_mask * 255)),)) + rx_bytes[i + 1:]
-            link.corrupted += 1
             self.corrupted += 1
         free = self._rx_free[1]
         begin = free if free > end else end  # max(end, free)
         done = self._rx_free[1] = begin + len(rx_bytes) * self._byte_time
-        self._rx_queue[1].append([begin, rx_bytes, 0, False])
-        link.delivered += 1
+        self._rx_queue[1].append([begin, rx_bytes, 0, False, done])
         self.delivered += 1
         latency = self.last_latency = done - t
         self._latency_sum += latency

@@ -308,19 +308,22 @@ def _byte_sum(data: bytes) -> int:
 # the pieces between start delimiters already taken apart, by their escaped bytes: every receiver of one broadcast
 # reads the same bytes (a chain's N agents hear each frame), and _take_apart is a function of the bytes alone (each
 # reader's own state, source filter and counts are applied after it); shared by every reader, bounded
-_PIECES: dict[bytes, tuple[bytes, int, bool]] = {}
+_PIECES: dict[bytes, tuple[bytes, int, bool, bytes | None, bytes | None]] = {}
 _PIECES_MAX = 512
 
 
-def _take_apart(piece: bytes) -> tuple[bytes, int, bool, bytes | None]:
-    """The bytes after one start delimiter up to the next: (unescaped, length field or -1, checksum passed, source).
+def _take_apart(piece: bytes) -> tuple[bytes, int, bool, bytes | None, bytes | None]:
+    """The bytes after one start delimiter up to the next: (unescaped, length field or -1, checksum passed, source,
+    source if alone).
 
     The checksum (the frame data and the checksum byte sum to 0xFF mod 256)
     is taken only for a piece that holds its whole frame (length + 3 bytes
     unescaped); otherwise False. The source is the 64-bit source address of a
     Receive Packet whose checksum passed and which is long enough to hold one
-    (None otherwise). Kept in ``_PIECES`` for the other readers of the same
-    bytes (:meth:`FrameReader.feed` looks there first).
+    (None otherwise); the last item is that source again if the piece is
+    exactly that frame, nothing after it (None otherwise). Kept in
+    ``_PIECES`` for the other readers of the same bytes
+    (:meth:`FrameReader.feed` looks there first).
     """
     raw = unescape(piece)  # length, frame data, checksum (and whatever follows until the next delimiter)
     n = len(raw)
@@ -329,7 +332,7 @@ def _take_apart(piece: bytes) -> tuple[bytes, int, bool, bytes | None]:
     source = raw[3:11] if ok and raw[2] == RECEIVE_PACKET and length + 3 >= 14 else None
     if len(_PIECES) >= _PIECES_MAX:
         _PIECES.clear()
-    hit = _PIECES[piece] = (raw, length, ok, source)
+    hit = _PIECES[piece] = (raw, length, ok, source, source if n == length + 3 else None)
     return hit
 
 
@@ -448,17 +451,20 @@ class FrameReader:
         pieces = stream.split(b"\x7e")  # pieces[0] is the empty bytes before the first delimiter
         last = len(pieces) - 1
         max_length, taken, own = self.max_length, _PIECES, self._source
+        foreign, fast_j = 0, 0
         for j in range(1, last + 1):
             piece = pieces[j]
-            self._in_garbage = False
             hit = taken.get(piece)  # _take_apart(piece), looked up here first (in a chain most pieces were)
-            raw, length, ok, source = hit if hit is not None else _take_apart(piece)
-            if source is not None and own is not None and source != own and length <= max_length and \
-                    len(raw) == length + 3:
+            raw, length, ok, source, alone = hit if hit is not None else _take_apart(piece)
+            if alone is not None and alone != own and own is not None and length <= max_length:
                 # another agent's valid Receive Packet, whole and alone between its delimiters (a chain's reader
-                # gets N-1 of them for each of its own): what the checks below conclude, counted at once
-                self.foreign_frames += 1
+                # gets N-1 of them for each of its own): what the checks below conclude, counted at once; the
+                # garbage flag each piece clears is read only inside a later piece after it clears it again, so
+                # only the last piece's clearing is kept (below)
+                foreign += 1
+                fast_j = j
                 continue
+            self._in_garbage = False
             if length < 0:  # not even the length field
                 if j == last:
                     self._buf = b"\x7e" + piece  # wait for the length field
@@ -486,6 +492,10 @@ class FrameReader:
             extra = len(raw) - end
             if extra:
                 self._garbage(extra)
+        if foreign:
+            self.foreign_frames += foreign
+            if fast_j == last:
+                self._in_garbage = False
         return out
 
     def _check(self, raw: bytes, end: int, ok: bool) -> bytes | None:
