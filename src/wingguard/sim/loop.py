@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from array import array
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -399,7 +400,9 @@ def _run_agents(world: World, backends: list, n: int, T: float, phases: list, co
     # per wingman i (index i-1): the in-process firmware's entry points (None: through Sensed / Actuation)
     direct = [(b.ports, b.ports.load_values, b.fw.cycle_values, b.fw.take_delay) if ip else None
               for b, ip in zip(backends, inproc)]
-    rows: list[list] = [[] for _ in range(N)]  # in process: tuples in _TRUTH_KEYS + _LOG_KEYS order; else dicts
+    # in process: one flat array of doubles, the rows' values in _TRUTH_KEYS + _LOG_KEYS order (no float objects held
+    # for the run: at N = 8 those were ~4 MB, which the cache felt); else a list of dicts
+    rows: list = [array("d") if ip else [] for ip in inproc]
     autopilot, agents = world.autopilot, world.agents
     advance, truth, ping, uart, enc, head, pos = (world.advance, world.truth, world.ping, world.uart_bytes,
                                                   world.encoders, world.heading, world.position)
@@ -450,7 +453,10 @@ def _run_agents(world: World, backends: list, n: int, T: float, phases: list, co
                     set_duty(d_l, d_r, i)
                     for payload in ports.sent:
                         broadcast(i, payload)
-                    rows[i - 1].append(row + log[:17] + (log[17] * 1e6,))
+                    buf = rows[i - 1]
+                    buf.extend(row)
+                    buf.extend(log[:17])
+                    buf.append(log[17] * 1e6)
                     event, delay = log[18], take_delay()
                 else:
                     s = Sensed(kk, t_ping, echo, tof, uart(world.t, i), enc(i), head(i), pos(i))
@@ -489,17 +495,21 @@ def _run_agents(world: World, backends: list, n: int, T: float, phases: list, co
 def _fill_columns(cols: dict, rows: list, keys: tuple | None) -> None:
     """Write per-cycle rows into the NaN-filled column arrays.
 
-    ``keys``: the rows are tuples of those columns' values; None: the rows
-    are dicts (a key a row lacks stays NaN). Either way each value is
-    converted to float64 as an element assignment converts it.
+    ``keys``: ``rows`` is an ``array("d")`` of the rows' values one after
+    the other, in the order of those keys; None: the rows are dicts (a key
+    a row lacks stays NaN). Either way each value is converted to float64
+    as an element assignment converts it.
     """
-    m = len(rows)
-    if not m:
-        return
     if keys is not None:
-        table = np.array(rows, dtype=np.float64)
+        m = len(rows) // len(keys)
+        if not m:
+            return
+        table = np.frombuffer(rows, dtype=np.float64).reshape(m, len(keys))
         for j, key in enumerate(keys):
             cols[key][:m] = table[:, j]
+        return
+    m = len(rows)
+    if not m:
         return
     for key, arr in cols.items():
         arr[:m] = [r.get(key, math.nan) for r in rows]
