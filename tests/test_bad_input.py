@@ -221,6 +221,15 @@ def test_filters_plot_over_a_users_png_is_refused(tmp_path, capsys):
         (["hil", "--timeout", "0"], ["--timeout"]),
         (["hil", "--baud", "0"], ["--baud"]),
         (["hil", "--seed", "-5"], ["--seed"]),
+        (["hil", "convoy"], ["formation.wingmen = 4", "in process"]),
+        (["pil", "--wingmen", "2"], ["--wingmen 2", "in process"]),
+        (["pil", "convoy"], ["formation.wingmen = 4", "in process"]),  # was a ChainUnsupported traceback
+        (["pil", "--seed", "-1"], ["--seed", "0.."]),  # these five were numpy tracebacks from the seed
+        (["mcu-check", "--seed", "-1"], ["--seed", "0.."]),
+        (["mcu-budget", "--seed", "-1"], ["--seed", "0.."]),
+        (["falsify", "--budget", "2", "--seed", "-1"], ["--seed", "0.."]),
+        (["fly", "--board", "mock", "--seed", "-1"], ["--seed", "0.."]),
+        (["campaign", "--importance", "--runs", "4", "--seed", "-1"], ["--seed", "0.."]),
         (["firmware"], ["--port", "--tcp", "required"]),
         (["firmware", "--tcp", "x:1", "--timeout", "-1"], ["--timeout"]),
         ([], ["COMMAND"]),

@@ -8,7 +8,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from ..argtypes import RUNS, WORKERS, int_range
+from ..argtypes import RUNS, SEED, WORKERS, int_range
 from ..config import load_scenario
 from ..errors import UsageError
 from .search.robustness import SCORES
@@ -238,8 +238,8 @@ def add_commands(sub) -> None:
     c.add_argument("--ce-runs", type=int, default=200, help="--importance: runs per cross-entropy level (default 200)")
     c.add_argument("--ce-levels", type=int, default=5,
                    help="--importance: at most this many cross-entropy levels; 0 = plain Monte Carlo over the space")
-    c.add_argument("--seed", type=int, default=0,
-                   help="--importance/--splitting: sampling and run seed (default 0)")
+    c.add_argument("--seed", type=SEED, default=0,
+                   help="--importance/--splitting: sampling and run seed, >= 0 (default 0)")
     c.add_argument("--splitting", action="store_true",
                    help="estimate P(breach) over the scenario's [search] space by adaptive multilevel splitting "
                    "over the runs' noise (--runs runs kept per replicate)")
@@ -257,8 +257,8 @@ def add_commands(sub) -> None:
     f = sub.add_parser("falsify", help="search the scenario's [search] space for the worst case (CMA-ES, STL robustness)")
     f.add_argument("scenario", nargs="?", default="paper", help="shipped name or TOML path (default: paper)")
     f.add_argument("--budget", type=int, required=True, help="closed-loop runs (evaluations) at most")
-    f.add_argument("--seed", type=int, default=0,
-                   help="optimizer seed; evaluation i runs with seed S*1e6+i (default 0)")
+    f.add_argument("--seed", type=SEED, default=0,
+                   help="optimizer seed, >= 0; evaluation i runs with seed S*1e6+i (default 0)")
     f.add_argument("--fixed-noise", action="store_true",
                    help="every evaluation runs with seed S: the noise realization is held fixed")
     f.add_argument("--out", metavar="DIR", help="output directory (default campaigns/<scenario>-falsify-s<seed>/)")

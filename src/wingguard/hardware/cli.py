@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from ..argtypes import SEED
 from ..config import load_scenario
 from ..errors import UsageError
 from ..types import Mode
@@ -246,7 +247,7 @@ def add_commands(sub) -> None:
         p.add_argument("--duration", type=float, help="override the scenario duration, s")
         p.add_argument("--quiet", action="store_true", help="no line per cycle")
         if name == "fly":
-            p.add_argument("--seed", type=int, default=0, help="seed of the simulated plant (mock rig only)")
+            p.add_argument("--seed", type=SEED, default=0, help="seed of the simulated plant, >= 0 (mock rig only)")
             p.add_argument("--lockstep", action="store_true",
                            help="mock rig only: step the plant cycle by cycle instead of in real time")
             p.add_argument("--out", metavar="DIR", help="run directory (default runs/<scenario>-board-fly/)")

@@ -138,8 +138,9 @@ def _cmd_hil(args) -> int:
 
     scn = load_scenario(args.scenario)
     if args.wingmen not in (None, 1) or scn.formation.wingmen > 1:
-        n = args.wingmen if args.wingmen is not None else scn.formation.wingmen
-        raise UsageError(f"--wingmen {n}: hil reaches one firmware over one link; a chain of wingmen runs "
+        what = (f"--wingmen {args.wingmen}" if args.wingmen is not None else
+                f"scenario '{scn.name}': formation.wingmen = {scn.formation.wingmen}")
+        raise UsageError(f"{what}: hil reaches one firmware over one link; a chain of wingmen runs "
                          "in process only ('wingguard run --wingmen N')")
     _positive("--duration", args.duration)
     _positive("--timeout", args.timeout)

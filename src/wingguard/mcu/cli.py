@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..argtypes import SEED
 from ..config import load_scenario
 from ..errors import UsageError
 
@@ -14,7 +15,7 @@ def _common(p) -> None:
     p.add_argument("scenario", nargs="?", default="paper", help="shipped name or TOML path (default: paper)")
     p.add_argument("--filter", default=None, metavar="NAME",
                    help="akf-radio, akf or their -tobit rows (default: the scenario's filter)")
-    p.add_argument("--seed", type=int, default=0, help="stream seed (default 0)")
+    p.add_argument("--seed", type=SEED, default=0, help="stream seed, >= 0 (default 0)")
     p.add_argument("--cycles", type=int, default=300, help="cycles to simulate (default 300)")
     p.add_argument("--model", default=None, metavar="MODEL",
                    help="SDCC memory model: large-stack-auto (default) or small-stack-auto")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 import sys
 
+from ..argtypes import SEED, check_duration, int_range, positive_float
 from ..config import load_scenario
-from ..argtypes import check_duration
 from ..errors import UsageError
 
 __all__ = ["add_commands"]
@@ -24,8 +24,10 @@ def add_commands(sub) -> None:
                     "chip's counters and the executed-trace timing under \"pil\"), plus pil.json (wall-clock "
                     "speed).")
     p.add_argument("scenario", nargs="?", default="paper", help="shipped name or TOML path (default: paper)")
-    p.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
-    p.add_argument("--duration", type=float, help="override the scenario duration, s")
+    p.add_argument("--seed", type=SEED, default=0, help="run seed, >= 0 (default 0)")
+    p.add_argument("--duration", type=positive_float, help="override the scenario duration, s")
+    p.add_argument("--wingmen", type=int_range(1, 16), metavar="N",
+                   help="only 1: the image flies one wingman; a chain runs in process ('wingguard run')")
     p.add_argument("--out", metavar="DIR", help="run directory (default runs/<scenario>-<seed>-pil/)")
     p.add_argument("--filter", metavar="NAME", help="estimator row the image is built for (default: the scenario's)")
     p.add_argument("--no-guard", action="store_true", help="formation keeping only (the unmitigated twin image)")
@@ -52,6 +54,11 @@ def _cmd_pil(args) -> int:
     from .pil_s51 import s51_path
 
     scn = load_scenario(args.scenario)
+    if args.wingmen not in (None, 1) or scn.formation.wingmen > 1:  # before s51 is looked for or anything built
+        what = (f"--wingmen {args.wingmen}" if args.wingmen is not None else
+                f"scenario '{scn.name}': formation.wingmen = {scn.formation.wingmen}")
+        raise UsageError(f"{what}: pil flies the 8051 image as one wingman behind the leader; a chain of wingmen "
+                         "runs in process only ('wingguard run --wingmen N')")
     if args.duration is not None and not args.duration >= scn.period:
         raise UsageError(f"--duration must be at least one period ({scn.period:g} s), got {args.duration:g}")
     if args.profile_every < 0:
