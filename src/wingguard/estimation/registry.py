@@ -48,7 +48,10 @@ def make_estimator(name: str, scn: Scenario, *, tuned_q: float | None = None):
     if f.censor:
         common |= tobit
     if name.endswith("-tobit"):
-        return make_estimator(name[: -len("-tobit")], scn.with_overrides(**{"filter.censor": True}), tuned_q=tuned_q)
+        # a copy with censor on, not validated again (a bool the schema takes; validating the whole scenario cost
+        # ~2% of a run's time, every run)
+        censored = scn.model_copy(update={"filter": scn.filter.model_copy(update={"censor": True})})
+        return make_estimator(name[: -len("-tobit")], censored, tuned_q=tuned_q)
     radio = dict(use_input=True, use_speed=True, R_u=f.speed_var, input_var=f.input_var,
                  range_walk=f.range_walk, input_jump=f.input_jump, stale_input_var=f.stale_input_var)
     Qp = q_paper(f.q_diag)
