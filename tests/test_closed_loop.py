@@ -156,3 +156,17 @@ def test_a_spurious_first_echo_does_not_start_the_filter():
     assert not any(e.t < 1.0 for e in rec.events)
     assert abs(rec.data["r_hat"][5] - rec.data["r_true"][5]) < 1.5
     assert summarize(rec)["time_in_failsafe"] == 0.0
+
+
+@pytest.mark.parametrize("name", __import__("wingguard.estimation.registry", fromlist=["x"]).estimator_names())
+def test_every_loop_filter_survives_a_lost_and_restarted_track(name):
+    """Every row `wingguard run --filter` offers flies a run whose track is lost and restarted (97% of echoes
+    dropped): the firmware's restart carries the run's counters over (the IMM had no setter for them and
+    crashed on its first restart, 60 s into paper seed 0)."""
+    from wingguard.sim.loop import InProcessBackend, run_loop
+
+    scn = load_scenario("paper").with_overrides(**{"sensor.dropout_prob": 0.8})
+    backend = InProcessBackend()
+    rec = run_loop(scn, 0, [backend], filter_name=name, duration=60.0)
+    assert rec.outcome == "complete" and len(rec.data["t"]) == 600
+    assert backend.fw.reacquisitions > 0  # the restart ran

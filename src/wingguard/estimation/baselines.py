@@ -119,6 +119,12 @@ class IMM:
     def rejects(self) -> int:
         return self.filters[0].rejects
 
+    @rejects.setter
+    def rejects(self, value: int) -> None:
+        # the firmware carries the run's count over a track restart (reset() zeroes every model's)
+        for f in self.filters:
+            f.rejects = value
+
     def step(self, z: float | None, c: float | None = None, zu: float | None = None) -> None:
         fs = self.filters
         if not self.initialized:
