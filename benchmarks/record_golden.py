@@ -4,13 +4,17 @@ Run:
     python benchmarks/record_golden.py            # (re-)write tests/golden/speed_summaries.json
     python benchmarks/record_golden.py --check    # compare every recorded run with the code as it is now
     python benchmarks/record_golden.py --set convoy [--check]   # tests/golden/convoy_summaries.json
+    python benchmarks/record_golden.py --set features [--check] # tests/golden/features_summaries.json
 
 The speed golden (``--set speed``, the default) holds 20 seeds of `paper` and
 `bench`, guard on and off; the convoy golden (``--set convoy``) the `convoy`
 scenario with formation.wingmen = 1, 2, 4, 8, seeds 0..4, guard on and off,
 and a few variants (N = 4 with 20 % radio loss, a scheduled outage, splitting
 branch points; N = 1 with branch points), so that the chain's event loop, shared channel
-and noise restarts are held as the pair's are.
+and noise restarts are held as the pair's are; the features golden (``--set
+features``) `paper` with each switchable feature on (the other filter rows and
+triggers, outages, blind ranging, the calibration keys), seeds 0 and 1, guard on
+and off, so that no path a user can switch on is left to speed work unguarded.
 
 Each entry is one run's summary.json content (what ``wingguard run`` writes,
 ``json.dumps(summary, indent=2)``; it holds no wall-clock figure, those are in
@@ -80,6 +84,34 @@ def convoy_jobs() -> list[tuple]:
     return jobs
 
 
+# the features golden: `paper` with each feature the speed and convoy goldens do not fly (other filter rows, the
+# other triggers, outages, blind ranging, the calibration keys of docs/akf.md 10), so that speed work on any path
+# a user can switch on is held to its results as the default's is; variant name -> overrides, seeds 0 and 1
+FEATURE_VARIANTS = {
+    "akf": {"filter.name": "akf"},  # the paper's range-only AKF in the loop
+    "akf-tobit": {"filter.name": "akf-tobit"},
+    "akf-radio": {"filter.name": "akf-radio"},
+    "kf-radio": {"filter.name": "kf-radio"},
+    "singer": {"filter.name": "akf-singer"},
+    "imm": {"filter.name": "imm"},
+    "predictive": {"guard.trigger": "predictive"},
+    "probabilistic": {"guard.trigger": "probabilistic"},
+    "outage": {"radio.outages": [(20.0, 10.0)]},  # FAILSAFE, RECOVER, the stale input variance, stale steering
+    "blind": {"sensor.dropout_prob": 0.95},  # the track lost and regained again and again
+    "stale0": {"filter.stale_input_var": 0.0, "radio.outages": [(23.99, 6.95)]},  # silent just before a stop
+    "calibrated": {"filter.leader_accel": "zoh-turn", "filter.input_split": True, "filter.speed_var_model": "bearing",
+                   "filter.speed_var": 0.001, "filter.censor": True, "filter.own_accel": "period-mean",
+                   "filter.input_jump": 2.0, "filter.radio_s_min": 0.02, "filter.radio_q_max": 2.0},
+}
+FEATURE_GOLDEN = ROOT / "tests" / "golden" / "features_summaries.json"
+
+
+def feature_jobs() -> list[tuple]:
+    """The features golden's runs, as :func:`convoy_jobs` gives them (keys ``paper-<variant>-<seed>-...``)."""
+    return [(f"paper-{name}-{seed}-{'guard' if g else 'noguard'}", "paper", seed, g, over, ())
+            for name, over in FEATURE_VARIANTS.items() for seed in (0, 1) for g in GUARDS]
+
+
 def speed_jobs() -> list[tuple]:
     """The speed golden's runs, as :func:`convoy_jobs` gives them."""
     return [(key(s, seed, g), s, seed, g, {}, ()) for s in SCENARIOS for seed in SEEDS for g in GUARDS]
@@ -92,6 +124,10 @@ SETS = {
     "convoy": (CONVOY_GOLDEN, convoy_jobs, "convoy chain run summaries (summary.json content) and digests of every "
                                            "wingman's time series and events; written by benchmarks/record_golden.py "
                                            "--set convoy, checked by tests/test_speed_golden.py"),
+    "features": (FEATURE_GOLDEN, feature_jobs, "paper run summaries (summary.json content) and time series digests "
+                                               "with each switchable feature on; written by "
+                                               "benchmarks/record_golden.py --set features, checked by "
+                                               "tests/test_speed_golden.py"),
 }
 
 
@@ -173,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.set == "speed":
         doc = {"about": about, "duration": DURATION, "scenarios": list(SCENARIOS), "seeds": list(SEEDS),
                "digest_columns": list(DIGEST_COLUMNS), "runs": runs}
+    elif args.set == "features":
+        doc = {"about": about, "duration": DURATION, "scenarios": ["paper"], "seeds": [0, 1],
+               "variants": FEATURE_VARIANTS, "digest_columns": list(DIGEST_COLUMNS), "runs": runs}
     else:
         doc = {"about": about, "duration": DURATION, "scenarios": ["convoy"], "wingmen": list(CONVOY_SIZES),
                "seeds": list(CONVOY_SEEDS), "variants": {k: [v[0], v[1], [list(b) for b in v[2]]]

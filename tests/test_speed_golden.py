@@ -4,8 +4,10 @@ tests/golden/speed_summaries.json holds 80 runs (20 seeds of paper and bench, gu
 recorded by benchmarks/record_golden.py, which also checks all of them (``--check``);
 tests/golden/convoy_summaries.json holds 56 runs of the chain (convoy with 1, 2, 4, 8 wingmen, seeds 0..4,
 guard on and off, radio loss, outage and branch-point variants of N = 4 and branch points of N = 1), recorded and checked by the
-same script with ``--set convoy``. A deliberate change of results re-records a file; an optimisation must
-not change one byte of either.
+same script with ``--set convoy``; tests/golden/features_summaries.json holds 48 runs of paper with each
+switchable feature on (other filter rows and triggers, outages, blind ranging, the calibration keys), with
+``--set features``. A deliberate change of results re-records a file; an optimisation must not change one
+byte of any.
 """
 
 from __future__ import annotations
@@ -93,5 +95,40 @@ def test_chain_runs_are_byte_identical_to_the_convoy_golden(name):
     _, scenario, seed, guard, over, branches = CONVOY_JOBS[name]
     entry = CONVOY["runs"][name]
     got = golden_mod.record_one(scenario, seed, guard, CONVOY["duration"], over, branches)
+    assert golden_mod.summary_text(got["summary"]) == golden_mod.summary_text(entry["summary"])
+    assert got["timeseries_sha256"] == entry["timeseries_sha256"]
+
+
+FEATURES = json.loads(golden_mod.FEATURE_GOLDEN.read_text())
+FEATURE_JOBS = {job[0]: job for job in golden_mod.feature_jobs()}
+
+
+def test_the_features_golden_covers_what_it_says():
+    runs = FEATURES["runs"]
+    assert sorted(runs) == sorted(FEATURE_JOBS) and len(runs) == 4 * len(golden_mod.FEATURE_VARIANTS)
+    for k, (_, scenario, seed, guard, over, _) in FEATURE_JOBS.items():
+        s = runs[k]["summary"]
+        assert (s["scenario"], s["seed"], s["guard"], s["duration"]) == (scenario, seed, guard, FEATURES["duration"])
+        if "filter.name" in over:
+            assert s["filter"] == over["filter.name"]
+    # the recorded runs take the paths they are there for: the outage and blind runs lose the track or the radio
+    # (FAILSAFE), the blind ones re-acquire it (RECOVER), the guarded ones evade and the unguarded paper ones breach
+    for name in ("outage", "stale0"):
+        assert all(runs[f"paper-{name}-{seed}-guard"]["summary"]["failsafes"] > 0 for seed in (0, 1))
+    assert all(runs[f"paper-blind-{seed}-guard"]["summary"]["recoveries"] > 0 for seed in (0, 1))
+    assert all(e["summary"]["evasions"] for k, e in runs.items() if k.endswith("-guard"))
+    assert any(e["summary"]["breaches"] for k, e in runs.items() if k.endswith("-noguard"))
+
+
+# one of each feature, guard on and off alternately (all 48: record_golden.py --set features --check, ~8 s)
+FEATURE_SUBSET = [f"paper-{name}-{i % 2}-{'guard' if i % 3 else 'noguard'}"
+                  for i, name in enumerate(golden_mod.FEATURE_VARIANTS)]
+
+
+@pytest.mark.parametrize("name", FEATURE_SUBSET)
+def test_feature_runs_are_byte_identical_to_the_features_golden(name):
+    _, scenario, seed, guard, over, branches = FEATURE_JOBS[name]
+    entry = FEATURES["runs"][name]
+    got = golden_mod.record_one(scenario, seed, guard, FEATURES["duration"], over, branches)
     assert golden_mod.summary_text(got["summary"]) == golden_mod.summary_text(entry["summary"])
     assert got["timeseries_sha256"] == entry["timeseries_sha256"]
