@@ -266,6 +266,10 @@ class FilterConfig(_Section):
     # with "zoh-turn": propagate with the leader's mean acceleration over the period, report a-hat with its
     # acceleration at the trigger (the two differ by the sawtooth of its stepped speed reference)
     input_split: bool = False
+    # with "zoh-turn": a leader frame stamped at the trigger (it arrives during the echo wait, so only in the closed
+    # loop) gives the leader's acceleration before that stamp's own step, the truth at the trigger (firmware/aids.py:
+    # LeaderZOH pre_step; docs/akf.md section 14); off: after it (~1.37 a_c where the truth is ~0.70 a_c)
+    zoh_pre_step: bool = False
     # the radio-aided speed's variance: speed_var alone, or speed_var plus the bearing's share, which grows
     # with the transverse relative speed (firmware/aids.py: speed_variance; not in the 8051 image yet)
     speed_var_model: Literal["fixed", "bearing"] = "fixed"
@@ -278,6 +282,11 @@ class FilterConfig(_Section):
     # the held input's error grows with its change: kappa (c_k - c_{k-1})^2 G G' added to the step's Q (radio rows;
     # 0: none): a leader that starts or ends a ramp makes the c held over that period wrong (docs/akf.md section 10.5)
     input_jump: NonNegFloat = 0.0
+    # the own term of the c held over a period is noisier in the closed loop, where the encoders are read after the
+    # echo wait and referred back over it, than in the open-loop streams the calibration was chosen on: the firmware
+    # adds the excess variance (from robot.encoder_noise_std and the echo time) as v G G' at the next step (radio
+    # rows; firmware/aids.py: own_accel_noise_excess; docs/akf.md section 14); off: none
+    own_input_noise: bool = False
     # (m/s^2)^2: while the radio aid is stale (no leader message within radio.timeout: c holds only the own
     # acceleration), the leader's acceleration is unknown: adds stale_input_var G G' to each step's P (radio rows;
     # 0: none). Without it a stop whose intent frame was lost is one the filter has no variance for

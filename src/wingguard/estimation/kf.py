@@ -155,6 +155,12 @@ class KalmanFilter:
         stale_input_var G G^T to a step's P when no speed measurement
         arrives (used if ``use_input`` and ``use_speed``: the radio aid is
         stale, so c holds only the own acceleration; 0: none).
+    own_input_var : float (attribute)
+        Variance of the white error of the input c just given (its own
+        term), (m/s^2)^2, added as own_input_var G G' at the next step's
+        prediction, which holds that c (used if ``use_input``; 0 at
+        construction: the firmware sets it after each step,
+        ``filter.own_input_noise``).
     input_jump : float
         kappa (used if ``use_input``): the prediction over the period just
         ended adds kappa (c_k - c_{k-1})^2 G G^T to its Q, unscaled, where
@@ -200,6 +206,10 @@ class KalmanFilter:
         self.Q_input = (v * h * h + float(range_walk), v * h * T, 0.0, v * T * T, 0.0, 0.0)
         self.input_jump = float(input_jump) if use_input else 0.0
         self.stale_input_var = float(stale_input_var) if (use_input and use_speed) else 0.0
+        # (m/s^2)^2, the white error of the c held over the coming period, added as own_input_var G G' at the next
+        # step; the firmware sets it each cycle after the step (filter.own_input_noise: the encoder noise over the
+        # echo wait, firmware.aids.own_accel_noise_excess); 0: none
+        self.own_input_var = 0.0
         self.gate = math.inf if gate_prob is None else gate_threshold(gate_prob)
         self.max_rejects = int(max_rejects)
         self.use_input = use_input
@@ -293,13 +303,14 @@ class KalmanFilter:
             self._after_update(True)
             return
         self.predict(self.c)  # the known acceleration held over the last period
-        # input errors that enter like c itself, through G = [T^2/2, T, 0]: the held input's, kappa (c_k - c_{k-1})^2
+        # input errors that enter like c itself, through G = [T^2/2, T, 0]: the own term's encoder noise the firmware
+        # gives for the c held over the period (own_input_var), the held input's, kappa (c_k - c_{k-1})^2
         # (input_jump), and with no fresh leader message (the speed aid is missing with it) the leader's unknown
         # acceleration (stale_input_var), c then holding the own acceleration only
-        v = 0.0
+        v = self.own_input_var  # set by the firmware for the c it held (filter.own_input_noise), 0 otherwise
         if self.input_jump:
             d = c - self.c
-            v = self.input_jump * d * d
+            v += self.input_jump * d * d
         if zu is None:
             v += self.stale_input_var
         if v:

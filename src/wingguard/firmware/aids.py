@@ -26,7 +26,7 @@ import math
 
 from ..types import LeaderState
 
-__all__ = ["radio_aids", "radio_range", "refer_to_trigger", "own_motion", "own_mean_accel", "exp_lag", "lag_decay", "LeaderLag", "speed_variance"]
+__all__ = ["radio_aids", "radio_range", "refer_to_trigger", "own_motion", "own_mean_accel", "own_accel_noise_excess", "exp_lag", "lag_decay", "LeaderLag", "speed_variance"]
 
 
 def radio_aids(leader: LeaderState | None, age: float, own_heading: float, own_x: float, own_y: float,
@@ -191,6 +191,31 @@ def own_mean_accel(v_t: float, v_read: float, cmd: float, delay: float, T: float
     return a_max if a > a_max else (-a_max if a < -a_max else a)
 
 
+def own_accel_noise_excess(enc_var: float, delay: float, T: float, tau: float, period_mean: bool) -> float:
+    r"""(m/s^2)^2: what reading the encoders ``delay`` s after the trigger adds to the variance of the own term of c.
+
+    The own acceleration is linear in the mean encoder reading v_read (variance ``enc_var``: the two wheels'
+    noise variance / 2), with the gain g(delay): E / tau at the trigger (:func:`own_motion`, E = e^{delay/tau},
+    the reading referred back over the echo wait) and (L - E) / T for the period's mean
+    (:func:`own_mean_accel`, ``period_mean``; L = e^{-(T - delay)/tau}). The open-loop streams read the
+    encoders at the trigger (delay 0), and the calibration chosen on them holds that level already, so the
+    excess is
+
+    .. math:: \Delta v = enc\_var\,(g(\delta)^2 - g(0)^2)
+
+    (``filter.own_input_noise``; docs/akf.md section 14). On ``paper`` at 15 m (delay ~0.088 s,
+    tau = 0.15 s, T = 0.1 s, encoder noise 0.02 m/s): 0.0104 for the period mean, 0.019 at the trigger.
+    The clip at +-a_max (which stops the noise) and the cosine of the own heading off the line of
+    sight (<= 1) are left out.
+    """
+    E = exp_lag(delay / tau)
+    if period_mean:
+        g, g0 = (lag_decay(T - delay, tau) - E) / T, (lag_decay(T, tau) - 1.0) / T
+    else:
+        g, g0 = E / tau, 1.0 / tau
+    return enc_var * (g * g - g0 * g0)
+
+
 def lag_decay(dt: float, tau: float) -> float:
     """e^(-dt/tau) for 0 <= dt, as the firmware computes it: the Pade approximant of e^(-dt/(2 tau)), squared.
 
@@ -281,14 +306,26 @@ class LeaderZOH:
     its truth before the leader's cycle acts), and also returns the mean
     acceleration over the period that follows, the one step in it taken with
     the last command. With ``turn``, the yaw rate as in :class:`LeaderLag`.
+
+    With ``pre_step`` (``filter.zoh_pre_step``), a message stamped at the
+    cycle's time (``age`` within 1 us of 0 or below: in the closed loop the
+    leader's frame of its cycle at the trigger arrives during the echo wait)
+    gives the acceleration *before* that stamp's own step, the leader's at the
+    trigger (whose truth is logged before the leader's cycle acts); without
+    it the stamp's step counts as taken, and the acceleration "now" is the top
+    of the sawtooth, ~1.37 a_c where the truth is ~0.70 a_c (docs/akf.md
+    section 14). The speed change and the period's mean are the same either way.
     """
 
-    __slots__ = ("tau", "T", "turn", "turn_gap", "t", "e", "cmd", "heading", "w")
+    __slots__ = ("tau", "T", "turn", "turn_gap", "pre_step", "t", "e", "cmd", "heading", "w")
     MAX_STEPS = 8  # steps carried over a gap; e has settled to its ramp value by then
+    FRESH = 1e-6  # s: a message this close to the cycle's time (or after it) is stamped at it
 
-    def __init__(self, tau: float, T: float, turn: bool = True, turn_gap: float = 0.5) -> None:
+    def __init__(self, tau: float, T: float, turn: bool = True, turn_gap: float = 0.5,
+                 pre_step: bool = False) -> None:
         self.tau, self.T = float(tau), float(T)
         self.turn, self.turn_gap = bool(turn), float(turn_gap)
+        self.pre_step = bool(pre_step)
         self.reset()
 
     def reset(self) -> None:
@@ -331,4 +368,7 @@ class LeaderZOH:
         to_step = (n + 1) * T - age
         to_step = to_step if to_step > 0.0 else 0.0
         e_end = (e_now * lag_decay(to_step, tau) + cmd * T) * lag_decay(T - to_step, tau)
-        return e_now / tau, dv, self.w, (cmd * T - (e_end - e_now)) / T
+        mean = (cmd * T - (e_end - e_now)) / T
+        if self.pre_step and age < self.FRESH:
+            e_now -= cmd * T  # the stamp's own step, not yet taken at the trigger
+        return e_now / tau, dv, self.w, mean

@@ -31,7 +31,7 @@ from ..radio.link import WingmanRadio
 from ..radio.payload import PayloadError, encode_fields
 from ..radio.xbee import node_address
 from ..types import Mode
-from .aids import LeaderLag, LeaderZOH, own_mean_accel, own_motion, radio_aids, radio_range, refer_to_trigger, speed_variance
+from .aids import LeaderLag, LeaderZOH, own_accel_noise_excess, own_mean_accel, own_motion, radio_aids, radio_range, refer_to_trigger, speed_variance
 from .ports import Clock, Motors, Navigation, RadioPort, RangeSensor
 
 __all__ = ["WingmanFirmware", "CycleLog", "InLoopFilterError", "INTENT_CODES"]
@@ -110,13 +110,17 @@ class WingmanFirmware:
         self.aid_timeout = scn.filter.aid_timeout
         # filter.leader_accel = "lagged": the leader's commanded acceleration through its wheel lag
         mode = scn.filter.leader_accel
-        self._lead = ((LeaderZOH(scn.robot.wheel_tau, scn.period) if mode == "zoh-turn"
+        self._lead = ((LeaderZOH(scn.robot.wheel_tau, scn.period, pre_step=scn.filter.zoh_pre_step) if mode == "zoh-turn"
                        else LeaderLag(scn.robot.wheel_tau, turn=mode == "lagged-turn")) if mode != "command" else None)
         self._split = scn.filter.input_split and mode == "zoh-turn"
         # filter.own_accel = "period-mean": once the wheel targets are set, the filter's held c gets the own mean
         # acceleration over the coming period under them (aids.own_mean_accel); a-hat keeps the one at the trigger
         self._own_mean = scn.filter.own_accel == "period-mean"
         self._own_args = None
+        # filter.own_input_noise: the own term's encoder noise over the echo wait, beyond the open-loop streams' (the
+        # calibration's) level, goes into the c the filter holds over the coming period (aids.own_accel_noise_excess)
+        self._own_noise = scn.filter.own_input_noise and getattr(self.filter, "use_input", False)
+        self._enc_var = 0.5 * scn.robot.encoder_noise_std ** 2  # (m/s)^2, the mean of the two wheels' readings
         # filter.speed_var_model = "bearing": the speed's variance grows with the transverse relative speed
         self._bearing = scn.filter.speed_var_model == "bearing"
         self._speed_var = scn.filter.speed_var
@@ -336,6 +340,8 @@ class WingmanFirmware:
             leader_, age_, v_t, r_aid_, lead_ = self._own_args
             a_mean = own_mean_accel(v_t, v_own, 0.5 * (v_l + v_r), tof, self.T, self._tau, self._a_max)
             f.c = radio_aids(leader_, age_, heading, x, y, v_t, a_mean, r_aid_, self.aid_timeout, lead_)[0]
+        if self._own_noise:
+            f.own_input_var = own_accel_noise_excess(self._enc_var, tof, self.T, self._tau, self._own_mean)
         if self.broadcasts:  # 7. own state and intent for the follower
             self._broadcast(t + tof, x, y, heading, v_own, v, mode)
         compute = self.clock.perf() - t0

@@ -140,7 +140,9 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
                                                 ("filter.range_walk", fc.range_walk, 0.0),
                                                 ("filter.input_split", fc.input_split, False),
                                                 ("filter.own_accel", fc.own_accel, "trigger"),
-                                                ("filter.input_jump", fc.input_jump, 0.0)) if v != off]
+                                                ("filter.input_jump", fc.input_jump, 0.0),
+                                                ("filter.zoh_pre_step", fc.zoh_pre_step, False),
+                                                ("filter.own_input_noise", fc.own_input_noise, False)) if v != off]
     if calib:
         raise UsageError(f"scenario {scn.name!r}: {', '.join(calib)} is not in the 8051 image yet "
                          "(docs/akf.md section 10): set the default")
