@@ -32,6 +32,10 @@ trigger (r_true, u_true, a_true) it prints:
 - ``e²/σ² r/u/a``: the mean normalized squared error of each state (1 if
   consistent), on the leader's steady (no maneuver for report.filters'
   MANEUVER_TAIL = 3 s) and maneuvering steps.
+- with ``--corr``, a third line: the errors' normalized cross moments
+  mean(e_i e_j / (σ_i σ_j)) for (r, u), (r, a), (u, a) against the model's
+  mean correlation P_ij / (σ_i σ_j) (equal if consistent): what the NEES
+  scores beyond the marginals.
 
 Each configuration prints two lines: the whole run (after 2 s, as coverage2's
 warm-up) and steady formation (the guard in FORMATION, no leader maneuver for
@@ -136,6 +140,13 @@ def consistency(runs: list[dict], mask_key: str | None) -> dict:
     out["cov"] = [float(np.mean(z2[:, j] <= 4.0)) for j in range(3)]
     out["z2_steady"] = [float(np.mean(z2[~man, j])) if (~man).any() else math.nan for j in range(3)]
     out["z2_man"] = [float(np.mean(z2[man, j])) if man.any() else math.nan for j in range(3)]
+    # the off-diagonal terms the NEES also scores: mean e_i e_j / (sigma_i sigma_j) against the model's mean
+    # correlation P_ij / (sigma_i sigma_j), for (r, u), (r, a), (u, a) (equal if consistent)
+    P = np.concatenate([r["P"][m] for r, m in zip(runs, sel)])
+    sd = np.sqrt(var)
+    pairs = ((0, 1), (0, 2), (1, 2))
+    out["corr_err"] = [float(np.mean(e[:, i] * e[:, j] / (sd[:, i] * sd[:, j]))) for i, j in pairs]
+    out["corr_model"] = [float(np.mean(P[:, i, j] / (sd[:, i] * sd[:, j]))) for i, j in pairs]
     return out
 
 
@@ -156,6 +167,7 @@ def main() -> None:
     ap.add_argument("--filter", default=None, help="in-loop filter row (default: the scenario's filter.name)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a scenario override applied to every configuration (repeatable)")
+    ap.add_argument("--corr", action="store_true", help="also print the errors' cross moments against the model's")
     ap.add_argument("--jobs", type=int, default=1)
     args = ap.parse_args()
     try:
@@ -164,11 +176,11 @@ def main() -> None:
         over = parse_overrides(args.set)
         bases = [load_scenario(name).with_overrides(**over) for name in args.scenario.split(",")]
         cfgs = [(b, R, b.with_overrides(**{"sensor.noise_var": R})) for b in bases for R in Rs]
-    except ValueError as exc:
-        print(f"closed_loop_nees: --seeds/--R: {exc}", file=sys.stderr)
-        sys.exit(2)
     except (UsageError, ScenarioError) as exc:  # one line naming what was wrong, never a traceback
         print(f"closed_loop_nees: {exc}".splitlines()[0], file=sys.stderr)
+        sys.exit(2)
+    except ValueError as exc:  # int() / float() of --seeds or --R
+        print(f"closed_loop_nees: --seeds {args.seeds!r} / --R {args.R!r}: {exc}", file=sys.stderr)
         sys.exit(2)
     print(f"closed loop, in process; seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} runs per configuration)"
           f"{'; --set ' + ' '.join(args.set) if args.set else ''}; {cpu_model()}")
@@ -192,6 +204,10 @@ def main() -> None:
                   + " ".join(f"{100 * c:5.1f}%" for c in o["cov"])
                   + "   " + " ".join(f"{_fmt(v, '6.2f')}" for v in o["z2_steady"])
                   + " | " + " ".join(f"{_fmt(v, '5.2f')}" for v in o["z2_man"]), flush=True)
+            if args.corr and key is None:
+                print(f"{'':>18} cross moments (r,u) (r,a) (u,a): errors "
+                      + " ".join(f"{v:+.3f}" for v in o["corr_err"]) + ", model "
+                      + " ".join(f"{v:+.3f}" for v in o["corr_model"]), flush=True)
         print(f"{'':>18} ({time.perf_counter() - t0:.0f} s)", flush=True)
 
 

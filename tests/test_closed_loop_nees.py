@@ -64,6 +64,12 @@ def test_statistics_of_a_consistent_estimate():
     assert o["mean"] == pytest.approx(np.mean(per), rel=1e-12)
     assert o["mean_ci"] == pytest.approx(0.5 * (hi - lo), rel=1e-9)
     assert lo < 3.0 < hi
+    rho = (lambda C: C / np.sqrt(np.outer(np.diag(C), np.diag(C))))(runs[0]["P"][0])
+    model = [rho[0, 1], rho[0, 2], rho[1, 2]]
+    assert o["corr_model"] == pytest.approx(model, rel=1e-12)
+    # the sample correlation of n pairs has sd (1 - rho^2) / sqrt(n)
+    for got, want in zip(o["corr_err"], model):
+        assert got == pytest.approx(want, abs=4.0 * (1 - want * want) / math.sqrt(n) + 4.0 * math.sqrt(2.0 / n))
     # the ensemble test: 40 runs per step, each step's mean in the chi2(120)/40 band with probability 0.95
     assert o["ens"] == pytest.approx(0.95, abs=4.0 * math.sqrt(0.95 * 0.05 / (400 - k0)))
 
@@ -185,12 +191,64 @@ def test_fly_counts_nees_on_the_steps_the_filter_runs():
     assert np.nanmean(r["nees"]) > 0.5
 
 
-@pytest.mark.parametrize("key", ["filter.zoh_pre_step", "filter.own_input_noise"])
-def test_the_keys_default_off_and_the_8051_refuses_them(key):
+@pytest.mark.parametrize("key,value", [("filter.zoh_pre_step", True), ("filter.own_input_noise", True),
+                                       ("filter.own_output_noise", "cross")])
+def test_the_keys_default_off_and_the_8051_refuses_them(key, value):
     from wingguard.errors import UsageError
     from wingguard.mcu.params import firmware_params
 
     scn = load_scenario("paper")
     assert scn.filter.zoh_pre_step is False and scn.filter.own_input_noise is False
+    assert scn.filter.own_output_noise == "none"
     with pytest.raises(UsageError, match=key):
-        firmware_params(scn.with_overrides(**{key: True}), "akf-radio")
+        firmware_params(scn.with_overrides(**{key: value}), "akf-radio")
+
+
+@pytest.mark.parametrize("full", [True, False])
+def test_own_output_noise_is_the_covariance_of_the_reported_estimate(full):
+    """One speed update by linear algebra on the joint Gaussian: the prior error e (covariance P-), the speed
+    aid's other error w0 and the encoder error n; the speed's error is w0 - E n, c_out's is d = g n, and the
+    reported error is e+ + d e_2 with e+ = (I - K H) e + K (w0 - E n)."""
+    Q = np.diag([1e-4, 1e-3, 2e-2])
+    vn, E, tau, var_w0 = 2e-4, 1.79, 0.15, 8e-4
+    g = E / tau
+    f = KalmanFilter(T, Q, 1.0, use_input=True, use_speed=True, R_u=var_w0 + E * E * vn)
+    f.step(15.0, 0.2, zu=-0.1)
+    f.step(None, 0.3, zu=-0.1)
+    f.step(None, 0.3, zu=None)  # P- of the next step: predicted, no range update
+    Pm = f.covariance()
+    PHI = np.array([[1.0, T, T * T / 2], [0.0, 1.0, T], [0.0, 0.0, 1.0]])
+    Pm = PHI @ Pm @ PHI.T + Q
+    f.out_noise = (vn * g * g, -vn * E * g, full)
+    f.step(None, 0.3, zu=-0.12)
+    # the joint covariance of (e, w0, n) and the linear map to the reported error
+    J = np.zeros((5, 5))
+    J[:3, :3], J[3, 3], J[4, 4] = Pm, var_w0, vn
+    H = np.array([0.0, 1.0, 0.0])
+    K = Pm @ H / (H @ Pm @ H + var_w0 + E * E * vn)
+    A = np.zeros((3, 5))
+    A[:, :3] = np.eye(3) - np.outer(K, H)
+    A[:, 3] = K
+    A[:, 4] = -E * K + g * np.array([0.0, 0.0, 1.0])
+    want = A @ J @ A.T
+    A[:, 4] = -E * K  # without c_out's error: the filter's own P
+    own = A @ J @ A.T
+    got = f.covariance()
+    assert np.allclose(f.P, own[np.triu_indices(3)], rtol=1e-9, atol=1e-15)
+    if full:
+        assert np.allclose(got, want, rtol=1e-9, atol=1e-15)
+    else:  # the cross terms, and a's variance as P has it
+        assert np.allclose(got[:2, :], want[:2, :], rtol=1e-9, atol=1e-15)
+        assert got[2, 2] == pytest.approx(own[2, 2], rel=1e-12)
+    assert f.variances[2] == got[2, 2]
+    f.step(None, 0.3, zu=None)  # no speed: only c_out's variance, no cross term
+    got = f.covariance() - np.array(f.P)[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3)
+    assert np.allclose(got, np.diag([0.0, 0.0, vn * g * g if full else 0.0]), atol=1e-15)
+
+
+def test_own_output_noise_off_is_the_filter_as_before():
+    f = KalmanFilter(T, np.diag([1e-4, 1e-3, 2e-2]), 1.0, use_input=True, use_speed=True)
+    f.step(15.0, 0.2, zu=-0.1)
+    f.step(14.9, 0.2, zu=-0.1)
+    assert f.out_cov is None and f.output_P() is f.P
+    assert np.array_equal(f.covariance(), np.array(f.P)[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3))

@@ -287,6 +287,12 @@ class FilterConfig(_Section):
     # adds the excess variance (from robot.encoder_noise_std and the echo time) as v G G' at the next step (radio
     # rows; firmware/aids.py: own_accel_noise_excess; docs/akf.md section 14); off: none
     own_input_noise: bool = False
+    # the reported a-hat adds c_out's own term to the filter's residual, and that term and the radio-aided speed share
+    # one encoder reading: the firmware gives the filter their variance and covariance each cycle (from
+    # robot.encoder_noise_std and the echo time), and the estimate's covariance adds what they make of a-hat's error:
+    # "cross" its covariances with r-hat and u-hat only, "full" also a-hat's variance (var_a, the guard's) (radio rows;
+    # estimation/kf.py: KalmanFilter._output_cov; docs/akf.md section 14); "none": P as it is
+    own_output_noise: Literal["none", "cross", "full"] = "none"
     # (m/s^2)^2: while the radio aid is stale (no leader message within radio.timeout: c holds only the own
     # acceleration), the leader's acceleration is unknown: adds stale_input_var G G' to each step's P (radio rows;
     # 0: none). Without it a stop whose intent frame was lost is one the filter has no variance for

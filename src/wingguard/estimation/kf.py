@@ -210,6 +210,11 @@ class KalmanFilter:
         # step; the firmware sets it each cycle after the step (filter.own_input_noise: the encoder noise over the
         # echo wait, firmware.aids.own_accel_noise_excess); 0: none
         self.own_input_var = 0.0
+        # (var, cov, aa): the variance of the own-term error of c_out (the input a-hat adds to the residual) and its
+        # covariance with the speed measurement's error (the same encoder reading), (m/s^2)^2 and m^2/s^3, and
+        # whether a-hat's own variance takes them too (else only its covariances with r-hat and u-hat); the firmware
+        # sets them each cycle before the step (filter.own_output_noise); None: the estimate's covariance is P
+        self.out_noise = None
         self.gate = math.inf if gate_prob is None else gate_threshold(gate_prob)
         self.max_rejects = int(max_rejects)
         self.use_input = use_input
@@ -242,6 +247,7 @@ class KalmanFilter:
         self._sQ_scale = math.nan  # s of the cached s * Q
         self._sQ = self.Q
         self.fading = 1.0  # lambda_k
+        self.out_cov = None  # (d02, d12, d22) the output's covariance adds to P (out_noise), None: none
 
     @property
     def estimate(self) -> tuple[float, float, float]:
@@ -251,13 +257,22 @@ class KalmanFilter:
 
     @property
     def variances(self) -> tuple[float, float, float]:
-        """Marginal variances of (r, u, a)."""
+        """Marginal variances of (r, u, a) (of the estimate: with :attr:`out_cov` when set)."""
         P = self.P
-        return P[0], P[3], P[5]
+        d = self.out_cov
+        return (P[0], P[3], P[5]) if d is None else (P[0], P[3], P[5] + d[2])
+
+    def output_P(self) -> list:
+        """The estimate's covariance as P00 P01 P02 P11 P12 P22: P, plus :attr:`out_cov` when set."""
+        d = self.out_cov
+        if d is None:
+            return self.P
+        p00, p01, p02, p11, p12, p22 = self.P
+        return [p00, p01, p02 + d[0], p11, p12 + d[1], p22 + d[2]]
 
     def covariance(self) -> np.ndarray:
-        """Full 3x3 covariance (allocates; not for the hot path)."""
-        p00, p01, p02, p11, p12, p22 = self.P
+        """Full 3x3 covariance of the estimate (allocates; not for the hot path)."""
+        p00, p01, p02, p11, p12, p22 = self.output_P()
         return np.array([[p00, p01, p02], [p01, p11, p12], [p02, p12, p22]])
 
     def covariance_q(self) -> np.ndarray:
@@ -300,6 +315,8 @@ class KalmanFilter:
                 return
             self._initialize(z, zu)
             self.c = c
+            if self.out_noise is not None:
+                self._output_cov(None)
             self._after_update(True)
             return
         self.predict(self.c)  # the known acceleration held over the last period
@@ -348,10 +365,39 @@ class KalmanFilter:
             self.rejected = False
             self.nis = math.nan
             updated = self._censored_update()
+        k_u = None
         if zu is not None and self.use_speed:
+            if self.out_noise is not None:
+                P, n_rej = self.P, self.rejects_speed
+                S = P[3] + self.R_u
+                k_u = (P[1] / S, P[3] / S, P[4] / S)  # the speed update's gain P H' / S
             self._speed_update(zu, self.R_u)
+            if self.out_noise is not None and self.rejects_speed != n_rej:
+                k_u = None  # gated out: the speed's error did not enter
             updated = True
+        if self.out_noise is not None:
+            self._output_cov(k_u)
         self._after_update(updated)
+
+    def _output_cov(self, k_u) -> None:
+        r"""The estimate's covariance beyond P from c_out's own-term error d (filter.own_output_noise).
+
+        a-hat = x2 + c_out, and c_out's own term and the speed measurement share one encoder reading, so
+        d is correlated with the speed's error w (cov(d, w) = ``out_noise[1]``), which entered x through
+        the speed update's gain K (``k_u``; None: no speed update this step):
+
+        .. math:: \Delta P_{a a} = var(d) + 2 K_2 cov(d, w),\quad \Delta P_{u a} = K_1 cov(d, w),\quad
+                  \Delta P_{r a} = K_0 cov(d, w)
+
+        With ``out_noise[2]`` False, Delta P_aa = 0: a Q chosen on data that held d (the open-loop
+        streams, the calibration) has matched a-hat's variance already, but no Q gives it the
+        covariance with the speed's error (docs/akf.md section 14).
+        """
+        v, cw, aa = self.out_noise
+        if k_u is None:
+            self.out_cov = (0.0, 0.0, v if aa else 0.0)
+        else:
+            self.out_cov = (k_u[0] * cw, k_u[1] * cw, (v + 2.0 * k_u[2] * cw) if aa else 0.0)
 
     def _censored_update(self) -> bool:
         r"""Tobit update on an echo timeout: the measurement z = r + v exceeded the reach.

@@ -31,7 +31,7 @@ from ..radio.link import WingmanRadio
 from ..radio.payload import PayloadError, encode_fields
 from ..radio.xbee import node_address
 from ..types import Mode
-from .aids import LeaderLag, LeaderZOH, own_accel_noise_excess, own_mean_accel, own_motion, radio_aids, radio_range, refer_to_trigger, speed_variance
+from .aids import LeaderLag, LeaderZOH, exp_lag, own_accel_noise_excess, own_mean_accel, own_motion, radio_aids, radio_range, refer_to_trigger, speed_variance
 from .ports import Clock, Motors, Navigation, RadioPort, RangeSensor
 
 __all__ = ["WingmanFirmware", "CycleLog", "InLoopFilterError", "INTENT_CODES"]
@@ -121,6 +121,10 @@ class WingmanFirmware:
         # calibration's) level, goes into the c the filter holds over the coming period (aids.own_accel_noise_excess)
         self._own_noise = scn.filter.own_input_noise and getattr(self.filter, "use_input", False)
         self._enc_var = 0.5 * scn.robot.encoder_noise_std ** 2  # (m/s)^2, the mean of the two wheels' readings
+        # filter.own_output_noise: the same reading's error in c_out (a-hat's input) and in the speed aid, for the
+        # estimate's covariance (kf.KalmanFilter._output_cov)
+        self._out_noise = scn.filter.own_output_noise != "none" and getattr(self.filter, "use_input", False)
+        self._out_aa = scn.filter.own_output_noise == "full"
         # filter.speed_var_model = "bearing": the speed's variance grows with the transverse relative speed
         self._bearing = scn.filter.speed_var_model == "bearing"
         self._speed_var = scn.filter.speed_var
@@ -197,7 +201,7 @@ class WingmanFirmware:
         """The estimate's covariance as P00 P01 P02 P11 P12 P22 (the KF family keeps it so)."""
         P = getattr(self.filter, "P", None)
         if isinstance(P, list) and len(P) == 6:
-            return tuple(P)
+            return tuple(P) if getattr(self.filter, "out_cov", None) is None else tuple(self.filter.output_P())
         C = self.filter.covariance()
         return (C[0][0], C[0][1], C[0][2], C[1][1], C[1][2], C[2][2])
 
@@ -308,6 +312,12 @@ class WingmanFirmware:
         # counts nor resets
         if not masked:
             self.timeouts = self.timeouts + 1 if z is None else 0
+        if self._out_noise:
+            # v_t = cmd + (v_read - cmd) E and a_own = -(v_read - cmd) E / tau (own_motion): an encoder error n
+            # is -E n in zu and +E n / tau in c_out (cos of the own heading off the line of sight taken as 1)
+            E = exp_lag(tof / self._tau)
+            g = E / self._tau
+            f.out_noise = (self._enc_var * g * g, -self._enc_var * E * g, self._out_aa)
         if self._censor:  # filter.censor: a timeout is "beyond reach"
             f.step(z, c, zu, timeout=echo.ticks is None and not lost,  # none on a lost track: r-hat is coasting
                    **({} if c_out is None else {"c_out": c_out}))

@@ -142,7 +142,8 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
                                                 ("filter.own_accel", fc.own_accel, "trigger"),
                                                 ("filter.input_jump", fc.input_jump, 0.0),
                                                 ("filter.zoh_pre_step", fc.zoh_pre_step, False),
-                                                ("filter.own_input_noise", fc.own_input_noise, False)) if v != off]
+                                                ("filter.own_input_noise", fc.own_input_noise, False),
+                                                ("filter.own_output_noise", fc.own_output_noise, "none")) if v != off]
     if calib:
         raise UsageError(f"scenario {scn.name!r}: {', '.join(calib)} is not in the 8051 image yet "
                          "(docs/akf.md section 10): set the default")
