@@ -105,7 +105,8 @@ def fly(scn, seed: int, filter_name: str | None = None) -> dict:
                d["maneuver"])
     x = np.column_stack([d["r_hat"], d["u_hat"], d["a_hat"]])
     return {"e": np.column_stack([s.r, s.u, s.a]) - x, "P": P, "nees": nees(FilterTrace(x, P, np.full(len(s), np.nan)), s),
-            "man": maneuver_mask(s), "steady": steady_mask(d, scn.period), "t": d["t"], "filter": rec.filter_name}
+            "man": maneuver_mask(s), "steady": steady_mask(d, scn.period), "t": d["t"], "filter": rec.filter_name,
+            "min_r": float(np.nanmin(d["r_true"]))}
 
 
 def _job(args):
@@ -208,7 +209,10 @@ def main() -> None:
                 print(f"{'':>18} cross moments (r,u) (r,a) (u,a): errors "
                       + " ".join(f"{v:+.3f}" for v in o["corr_err"]) + ", model "
                       + " ".join(f"{v:+.3f}" for v in o["corr_model"]), flush=True)
-        print(f"{'':>18} ({time.perf_counter() - t0:.0f} s)", flush=True)
+        mins = np.array([r["min_r"] for r in runs])
+        print(f"{'':>18} the guard: min separation {mins.min():.2f} m (median of runs {np.median(mins):.2f}), "
+              f"{int((mins < scn.guard.r_safe).sum())} of {len(runs)} runs below r_safe = {scn.guard.r_safe:g} m; "
+              f"{time.perf_counter() - t0:.0f} s", flush=True)
 
 
 if __name__ == "__main__":
