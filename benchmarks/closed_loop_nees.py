@@ -1,7 +1,7 @@
 """Consistency of the in-loop estimate in the closed loop, where the guard uses its variances: NEES and 2σ coverage.
 
 Run: python benchmarks/closed_loop_nees.py [--scenario paper[,FILE.toml ...]] [--seeds 0-99] [--R 1,2]
-     [--filter NAME] [--set KEY=VALUE ...] [--jobs 1]
+     [--filter NAME] [--set KEY=VALUE ...] [--corr] [--speed-fit] [--open-loop] [--jobs 1]
 
 Each configuration (scenario x R, with the ``--set`` overrides) flies the
 closed loop in process (``wingguard.run``'s loop, the Python firmware) on
@@ -36,6 +36,12 @@ trigger (r_true, u_true, a_true) it prints:
   mean(e_i e_j / (σ_i σ_j)) for (r, u), (r, a), (u, a) against the model's
   mean correlation P_ij / (σ_i σ_j) (equal if consistent): what the NEES
   scores beyond the marginals.
+
+``--speed-fit`` adds a least-squares fit of the radio speed's squared error on
+[1, v_perp²/r²] (from the R_u the filter took, speed_var_model = "bearing").
+``--open-loop`` scores ``wingguard filters``' streams (report.filters.run_estimator)
+with the same statistics instead (steady formation then: the leader's steady
+steps from 5 s on).
 
 Each configuration prints two lines: the whole run (after 2 s, as coverage2's
 warm-up) and steady formation (the guard in FORMATION, no leader maneuver for
@@ -74,13 +80,14 @@ class CovarianceRecorder(InProcessBackend):
     """
 
     def open(self, *a, **kw) -> str:
-        self.P = []
+        self.P, self.R_u = [], []
         return super().open(*a, **kw)
 
     def cycle(self, s):
         act = super().cycle(s)
         f = self.fw.filter
         self.P.append(self.fw._cov() if f.initialized else (math.nan,) * 6)
+        self.R_u.append(getattr(f, "R_u", math.nan))  # the speed's variance the filter took this cycle
         return act
 
 
@@ -106,11 +113,42 @@ def fly(scn, seed: int, filter_name: str | None = None) -> dict:
     x = np.column_stack([d["r_hat"], d["u_hat"], d["a_hat"]])
     return {"e": np.column_stack([s.r, s.u, s.a]) - x, "P": P, "nees": nees(FilterTrace(x, P, np.full(len(s), np.nan)), s),
             "man": maneuver_mask(s), "steady": steady_mask(d, scn.period), "t": d["t"], "filter": rec.filter_name,
-            "min_r": float(np.nanmin(d["r_true"]))}
+            "min_r": float(np.nanmin(d["r_true"])), "zu_err": d["zu"] - d["u_true"], "R_u": np.asarray(b.R_u)}
+
+
+def fly_open(scn, seed: int, filter_name: str | None = None) -> dict:
+    """:func:`fly` on ``wingguard filters``' open-loop stream of the seed (report.filters.run_estimator); steady
+    formation is then the leader's steady steps from 5 s on (no guard)."""
+    from wingguard.estimation.registry import make_estimator
+    from wingguard.report.filters import run_estimator
+    from wingguard.sim.streams import generate_stream
+
+    s = generate_stream(scn, seed)
+    name = filter_name or scn.filter.name
+    tr = run_estimator(make_estimator(name, scn), s)
+    man = maneuver_mask(s)
+    R_u = s.zu_var if s.zu_var is not None else np.full(len(s), scn.filter.speed_var)
+    return {"e": np.column_stack([s.r, s.u, s.a]) - tr.x, "P": tr.P, "nees": nees(tr, s), "man": man,
+            "steady": ~man & (s.t >= STEADY_T0), "t": s.t, "filter": name + " (open loop)",
+            "min_r": float(np.nanmin(s.r)), "zu_err": s.zu - s.u, "R_u": np.asarray(R_u, dtype=float)}
+
+
+def speed_fit(runs: list[dict], scn) -> str:
+    """Least squares of the radio speed's squared error on [1, v_perp^2 / r^2] (from the R_u the filter took:
+    (R_u - speed_var) / pos_var, filter.speed_var_model = "bearing"), steps t >= 2 s with a speed."""
+    pos_var = scn.radio.position_noise_std ** 2 + scn.robot.position_noise_std ** 2
+    x = np.concatenate([(r["R_u"] - scn.filter.speed_var)[r["t"] >= WARMUP] / pos_var for r in runs])
+    y = np.concatenate([r["zu_err"][r["t"] >= WARMUP] ** 2 for r in runs])
+    ok = np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    c0, c1 = np.linalg.lstsq(np.column_stack([np.ones_like(x), x]), y, rcond=None)[0]
+    return (f"(zu - u)^2 = {c0:.5f} + {c1:.3f} v_perp^2/r^2 over {x.size} steps (the filter's: {scn.filter.speed_var:g} + "
+            f"{pos_var:g}); on straight legs (v_perp^2/r^2 < 1e-4) mean {y[x < 1e-4].mean():.5f}")
 
 
 def _job(args):
-    return fly(*args)
+    *a, open_loop = args
+    return fly_open(*a) if open_loop else fly(*a)
 
 
 def consistency(runs: list[dict], mask_key: str | None) -> dict:
@@ -169,6 +207,10 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a scenario override applied to every configuration (repeatable)")
     ap.add_argument("--corr", action="store_true", help="also print the errors' cross moments against the model's")
+    ap.add_argument("--speed-fit", action="store_true",
+                    help="also fit the radio speed's squared error on [1, v_perp^2/r^2] (speed_var_model = bearing)")
+    ap.add_argument("--open-loop", action="store_true",
+                    help="score wingguard filters' open-loop streams instead of the closed loop (the same statistics)")
     ap.add_argument("--jobs", type=int, default=1)
     args = ap.parse_args()
     try:
@@ -183,7 +225,7 @@ def main() -> None:
     except ValueError as exc:  # int() / float() of --seeds or --R
         print(f"closed_loop_nees: --seeds {args.seeds!r} / --R {args.R!r}: {exc}", file=sys.stderr)
         sys.exit(2)
-    print(f"closed loop, in process; seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} runs per configuration)"
+    print(f"{'open loop (wingguard filters streams)' if args.open_loop else 'closed loop, in process'}; seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} runs per configuration)"
           f"{'; --set ' + ' '.join(args.set) if args.set else ''}; {cpu_model()}")
     print(f"ens: ensemble NEES pass (band of chi2(3M)/M per step); run: per-run NEES in [{NEES_LO:.3f}, "
           f"{NEES_HI:.2f}]; mean NEES (3) +- 95% CI over runs; cov: 2σ coverage (95.4%); e²/σ² (1) on the "
@@ -192,7 +234,7 @@ def main() -> None:
           f"{'cov r':>6} {'cov u':>6} {'cov a':>6}   {'e²/σ² r, u, a steady':>20} | {'maneuvering':>17}")
     for base, R, scn in cfgs:
         t0 = time.perf_counter()
-        jobs = [(scn, s, args.filter) for s in seeds]
+        jobs = [(scn, s, args.filter, args.open_loop) for s in seeds]
         if args.jobs > 1:
             with ProcessPoolExecutor(args.jobs) as pool:
                 runs = list(pool.map(_job, jobs))
@@ -209,8 +251,11 @@ def main() -> None:
                 print(f"{'':>18} cross moments (r,u) (r,a) (u,a): errors "
                       + " ".join(f"{v:+.3f}" for v in o["corr_err"]) + ", model "
                       + " ".join(f"{v:+.3f}" for v in o["corr_model"]), flush=True)
+        if args.speed_fit:
+            print(f"{'':>18} radio speed: {speed_fit(runs, scn)}", flush=True)
         mins = np.array([r["min_r"] for r in runs])
-        print(f"{'':>18} the guard: min separation {mins.min():.2f} m (median of runs {np.median(mins):.2f}), "
+        print(f"{'':>18} the plant's station keeper (no guard): {time.perf_counter() - t0:.0f} s" if args.open_loop else
+              f"{'':>18} the guard: min separation {mins.min():.2f} m (median of runs {np.median(mins):.2f}), "
               f"{int((mins < scn.guard.r_safe).sum())} of {len(runs)} runs below r_safe = {scn.guard.r_safe:g} m; "
               f"{time.perf_counter() - t0:.0f} s", flush=True)
 

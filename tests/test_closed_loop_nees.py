@@ -252,3 +252,24 @@ def test_own_output_noise_off_is_the_filter_as_before():
     f.step(14.9, 0.2, zu=-0.1)
     assert f.out_cov is None and f.output_P() is f.P
     assert np.array_equal(f.covariance(), np.array(f.P)[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3))
+
+
+def test_speed_fit_recovers_a_known_variance_model():
+    from types import SimpleNamespace
+
+    from closed_loop_nees import speed_fit
+
+    rng = np.random.default_rng(3)
+    scn = SimpleNamespace(radio=SimpleNamespace(position_noise_std=0.5), robot=SimpleNamespace(position_noise_std=0.5),
+                          filter=SimpleNamespace(speed_var=0.001))
+    runs = []
+    for _ in range(4):
+        x = np.where(rng.random(5000) < 0.5, 0.0, rng.uniform(0.0, 0.01, 5000))  # v_perp^2 / r^2
+        e = rng.standard_normal(5000) * np.sqrt(0.0015 + 0.3 * x)
+        runs.append({"t": np.arange(5000) * T, "R_u": 0.001 + 0.5 * x, "zu_err": e})
+    text = speed_fit(runs, scn)
+    xs = np.concatenate([(r["R_u"] - 0.001)[r["t"] >= 2.0] / 0.5 for r in runs])
+    ys = np.concatenate([r["zu_err"][r["t"] >= 2.0] ** 2 for r in runs])
+    c1, c0 = np.polyfit(xs, ys, 1)  # numpy's own least squares
+    assert f"{c0:.5f} + {c1:.3f}" in text
+    assert abs(c0 - 0.0015) < 1e-4 and abs(c1 - 0.3) < 0.05
