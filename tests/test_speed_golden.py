@@ -4,7 +4,7 @@ tests/golden/speed_summaries.json holds 80 runs (20 seeds of paper and bench, gu
 recorded by benchmarks/record_golden.py, which also checks all of them (``--check``);
 tests/golden/convoy_summaries.json holds 56 runs of the chain (convoy with 1, 2, 4, 8 wingmen, seeds 0..4,
 guard on and off, radio loss, outage and branch-point variants of N = 4 and branch points of N = 1), recorded and checked by the
-same script with ``--set convoy``; tests/golden/features_summaries.json holds 48 runs of paper with each
+same script with ``--set convoy``; tests/golden/features_summaries.json holds 52 runs of paper with each
 switchable feature on (other filter rows and triggers, outages, blind ranging, the calibration keys), with
 ``--set features``. A deliberate change of results re-records a file; an optimisation must not change one
 byte of any.
