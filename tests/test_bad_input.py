@@ -229,6 +229,8 @@ def test_filters_plot_over_a_users_png_is_refused(tmp_path, capsys):
         (["mcu-budget", "--seed", "-1"], ["--seed", "0.."]),
         (["falsify", "--budget", "2", "--seed", "-1"], ["--seed", "0.."]),
         (["fly", "--board", "mock", "--seed", "-1"], ["--seed", "0.."]),
+        (["fly", "convoy", "--board", str(Path(__file__).resolve().parent.parent / "examples" / "board.toml"),
+          "--dry-run"], ["formation.wingmen = 4", "in process"]),  # was "no cycle completed", exit 1
         (["campaign", "--importance", "--runs", "4", "--seed", "-1"], ["--seed", "0.."]),
         (["firmware"], ["--port", "--tcp", "required"]),
         (["firmware", "--tcp", "x:1", "--timeout", "-1"], ["--timeout"]),
