@@ -439,3 +439,20 @@ def test_ctrl_c_of_a_campaign_is_one_quiet_line(tmp_path):
     assert proc.returncode in (130, 0), err
     bad = [ln for ln in err.splitlines() if not ln.startswith(("campaign paper:", "wingguard: interrupted"))]
     assert bad == [], err
+
+
+def test_mcu_outputs_keep_users_files_and_make_no_directories(tmp_path, capsys):
+    """mcu-image made a missing --out directory and replaced any file; mcu-budget --json did both after
+    minutes of s51. Both are refused before anything is built or simulated now."""
+    _refused(capsys, ["mcu-image", "--out", str(tmp_path / "nonexistent" / "x.hex")], "--out", "does not exist")
+    assert not (tmp_path / "nonexistent").exists()
+    notes = tmp_path / "notes.hex"
+    notes.write_text("my notes\n")
+    _refused(capsys, ["mcu-image", "--out", str(notes)], "--out", "refusing to overwrite")
+    assert notes.read_text() == "my notes\n"
+    mine = tmp_path / "mine.json"
+    mine.write_text('{"mine": 1}')
+    _refused(capsys, ["mcu-budget", "--json", str(mine)], "--json", "refusing to overwrite")
+    assert mine.read_text() == '{"mine": 1}'
+    _refused(capsys, ["mcu-budget", "--json", str(tmp_path / "nodir" / "b.json")], "--json", "does not exist")
+    assert not (tmp_path / "nodir").exists()

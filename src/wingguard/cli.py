@@ -38,10 +38,11 @@ def _progress(total: int, desc: str):
     return Progress(total, desc)
 
 
-def _check_out_file(path: str, flag: str, kind: str) -> Path:
+def _check_out_file(path: str, flag: str, kind: str, json_keys: frozenset = frozenset({"scenario", "runs", "filters"})
+                    ) -> Path:
     """An output file: its directory must exist and be writable; an existing file is replaced only if it is
-    one we could have written (``kind``: "json" with our keys, or a PNG that matplotlib wrote), so no user file
-    is lost."""
+    one we could have written (``kind``: "json" with ``json_keys`` among its keys, "hex" an Intel HEX file, or
+    "png" a PNG that matplotlib wrote), so no user file is lost."""
     p = Path(path)
     if p.name in ("", ".", ".."):
         raise UsageError(f"{flag} {path}: expected a file name")
@@ -56,7 +57,12 @@ def _check_out_file(path: str, flag: str, kind: str) -> Path:
         try:
             if kind == "json":
                 doc = json.loads(p.read_text(encoding="utf-8"))
-                ours = isinstance(doc, dict) and {"scenario", "runs", "filters"} <= doc.keys()
+                ours = isinstance(doc, dict) and json_keys <= doc.keys()
+            elif kind == "hex":  # an image (Intel HEX records only, ending in the end-of-file record)
+                lines = p.read_text(encoding="ascii").split()
+                ours = bool(lines) and lines[-1].upper() == ":00000001FF" and all(
+                    ln.startswith(":") and len(ln) >= 11 and all(c in "0123456789abcdefABCDEF" for c in ln[1:])
+                    for ln in lines)
             else:
                 with p.open("rb") as fh:
                     head = fh.read(4096)

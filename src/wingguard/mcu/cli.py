@@ -77,6 +77,10 @@ def _cmd_budget(args) -> int:
     scn, filt, model = _setup(args)
     if args.sample < 0:
         raise UsageError(f"--sample must not be negative, got {args.sample}")
+    if args.json:  # checked before minutes of s51: the directory exists, no user file is replaced
+        from ..cli import _check_out_file
+
+        _check_out_file(args.json, "--json", "json", frozenset({"scenario", "filter_name", "rows", "clock_hz"}))
     from .budget import format_firmware_budget, measure_firmware_budget
 
     if args.flight_cycles != 0 and args.flight_cycles < 8:
@@ -90,8 +94,9 @@ def _cmd_budget(args) -> int:
                                                                  baud=baud, model=model)))
     if args.json:
         path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(b.to_json())
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(b.to_json())
+        tmp.replace(path)
         print(f"wrote {path}")
     return 0
 
@@ -104,9 +109,12 @@ def _cmd_image(args) -> int:
 
     sysclk, xtal = parse_clock(args.clock)
     scn = load_scenario(args.scenario)
+    from ..cli import _check_out_file
+
     out = Path(args.out)
     if out.suffix.lower() not in (".hex", ".ihx"):
         raise UsageError(f"--out {args.out}: expected a .hex (Intel HEX) file name")
+    _check_out_file(args.out, "--out", "hex")  # the directory exists and is writable; no user file replaced
     _, _, err = baud_setting(sysclk, scn.radio.baud)
     if abs(err) > BAUD_TOLERANCE:
         raise UsageError(f"radio.baud {scn.radio.baud} at --clock {args.clock}: the nearest UART rate is "
@@ -117,7 +125,6 @@ def _cmd_image(args) -> int:
     free = m.limits.code - m.code
     if free < 1024:
         raise UsageError(f"the image leaves {free} B of flash free, less than the 1 KB margin")
-    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(img.ihx.read_text())
     os.replace(tmp, out)
