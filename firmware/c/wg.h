@@ -85,6 +85,8 @@ typedef struct {
     float own_speed;     /* m/s, wheel odometry */
     float own_accel;     /* m/s^2, own predicted acceleration */
     float r_aid;         /* m, range used by the aids' geometric term */
+    float c_out;         /* m/s^2, the known input at the trigger, for a-hat (WG_C_OUT: input_split / own_accel) */
+    float r_u;           /* (m/s)^2, this cycle's speed variance (WG_BEARING: speed_var_model "bearing") */
 } wg_in_t;
 
 /* What one cycle decided (the firmware's CycleLog). */
@@ -104,6 +106,8 @@ typedef struct {
     uint8_t aid_fresh;   /* radio data fresh enough for aids */
     uint8_t rejected_u;  /* the speed measurement was gated out */
     uint32_t k;          /* cycle counter */
+    float aid_c_out;     /* m/s^2: radio_aids' c at the trigger (WG_C_OUT; = aid_c otherwise) */
+    float aid_ru;        /* (m/s)^2: the speed's variance from the bearing (WG_BEARING; WG_R_U otherwise) */
 } wg_out_t;
 
 /* ---- phases (each a GPIO mark on the board, an s51 breakpoint here) ----- */
@@ -176,6 +180,13 @@ void wg_mix(float v, float w);
 float wg_wrap(float angle);
 float wg_root(float x);  /* square root, float32-exact enough (wg_control.c) */
 float wg_pade(float x);  /* e^x for |x| <~ 1: the (2,2) Pade approximant (wg_akf.c; firmware.aids.exp_lag) */
+
+#if WG_CALIB
+/* the calibrated radio aids (docs/akf.md section 10.4) replace wg_aids.c's radio_aids: wg_akf.c, on its
+ * float machine (LeaderZOH, the turn, the split c / c_out, the bearing's speed variance) */
+void wg_own_mean(float v_read, float x_tof);  /* own_accel = "period-mean": the held c after the command */
+#endif
+float wg_clamp(float v, float lo, float hi);  /* (wg_control.c) */
 
 /* state copies for the compute-ahead of the no-echo branch: 0 saves, 1 restores */
 void wg_xfer(WG_XDATA void *live, WG_XDATA void *saved, uint8_t n, uint8_t restore);

@@ -14,6 +14,7 @@
 
 WG_XDATA float wg_beta, wg_d2;  /* line of sight, shared with the autopilot's bearing (wg_control.c) */
 
+#if !WG_CALIB  /* else: wg_akf.c */
 uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
 {
     float age, vl, h, ch, sh, dx, dy, cl, sl, cw, sw, vt, geo;
@@ -48,3 +49,4 @@ uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
     *c = wg_in.laccel * cl - wg_in.own_accel * cw + geo;
     return 1;
 }
+#endif

@@ -27,6 +27,7 @@
  */
 #include <math.h>
 #include <string.h>
+#include <stddef.h>
 #include "wg.h"
 
 /* Symmetric 3x3 matrices are kept as their six unique entries 00 01 02 11 12 22;
@@ -85,12 +86,83 @@ static __code const float VK[NK] = {
     WG_TOBIT_B1, WG_TOBIT_B2, WG_TOBIT_B3, WG_TOBIT_B4, WG_TOBIT_B5, WG_TOBIT_K, WG_TOBIT_K2,
 #endif
 };
-static WG_XDATA struct {
+#if WG_CALIB || WG_JUMP
+/* the calibrated inputs' constants (docs/akf.md section 10.4): sources only, so past register 63 */
+static __code const float VK2[] = {
+    WG_ZOH_DT, WG_DECAY_K, 12.0f, 6.0f, 0.5f, 1.0f, WG_WHEEL_TAU, WG_T_PER_TAU, 0.001f, WG_JUMP_K, WG_SV,
+    WG_R_U, WG_POS_VAR, 0.0f,
+};
+#endif
+struct vregs {
     float t[KT];                        /* temporaries */
     float k[NK];                        /* constants */
     wg_akf_t f;                         /* the filter (its floats from register FX0 on) */
-} V;
+#if WG_CALIB || WG_JUMP
+    uint8_t pad;                        /* the registers below start on a float */
+    struct {                            /* firmware.aids.LeaderZOH (not reset with the filter) */
+        float e, w, an, dv, am;         /* the gap at the newest stamp, yaw rate; at(age): a now, dv, a mean */
+        float h, spare, cmd;            /* its heading and command (copied as S's lh, ls, la) */
+        uint32_t t_ms;                  /* its stamp */
+        uint8_t valid, pad[3];
+    } z;
+    struct {                            /* this cycle's inputs of the programs (sources only) */
+        float lx, ly, lh, ls, la, x, y, hd, os, oa, ra;  /* wg_in's lx .. r_aid, in its order */
+        float age, ch, sh, beta, cl, sl, cw, sw;  /* age s, the line of sight's cosines and sines */
+        float vl, vr, vread, xtof;      /* own_mean: the new wheel targets (wg_out's order), the read, tof/tau */
+    } s;
+    float k2[sizeof VK2 / sizeof(float)];
+#endif
+};
+static WG_XDATA struct vregs V;
 #define F V.f
+#if WG_CALIB || WG_JUMP
+#define RG(m) ((uint8_t)(offsetof(struct vregs, m) / 4))  /* the register of a float member of V */
+#define K2(i) (RG(k2) + (i))                               /* VK2[i] */
+#define KZDT K2(0)
+#define KDEC K2(1)
+#define K12 K2(2)
+#define K6 K2(3)
+#define K05 K2(4)
+#define K1 K2(5)
+#define KTAU K2(6)
+#define KTT K2(7)
+#define KMS K2(8)
+#define KJUMP K2(9)
+#define KSV K2(10)
+#define KRU K2(11)
+#define KPV K2(12)
+#define KZERO K2(13)
+#define ZE RG(z.e)
+#define ZW RG(z.w)
+#define ZAN RG(z.an)
+#define ZDV RG(z.dv)
+#define ZAM RG(z.am)
+#define ZCMD RG(z.cmd)
+#define ZH RG(z.h)
+#define SLX RG(s.lx)
+#define SLY RG(s.ly)
+#define SX RG(s.x)
+#define SY RG(s.y)
+#define SHD RG(s.hd)
+#define SCH RG(s.ch)
+#define SSH RG(s.sh)
+#define SBETA RG(s.beta)
+#define SLH RG(s.lh)
+#define SLS RG(s.ls)
+#define SLA RG(s.la)
+#define SOS RG(s.os)
+#define SOA RG(s.oa)
+#define SAGE RG(s.age)
+#define SCL RG(s.cl)
+#define SSL RG(s.sl)
+#define SCW RG(s.cw)
+#define SSW RG(s.sw)
+#define SRA RG(s.ra)
+#define SVL RG(s.vl)
+#define SVR RG(s.vr)
+#define SVREAD RG(s.vread)
+#define SXTOF RG(s.xtof)
+#endif
 #define VR ((WG_XDATA float *)&V)
 /* one instruction: d = a OP b */
 #define ADD(d, a, b) (d), (a), (b)
@@ -134,6 +206,9 @@ void wg_akf_init(void)
     for (i = 0; i < sizeof(wg_akf_t); i++)
         ((WG_XDATA uint8_t *)&F)[i] = 0;  /* x, P, B, the counters and flags; 0.0f is all zero bits */
     memcpy((void *)V.k, (void *)VK, sizeof VK);  /* the machine's constants */
+#if WG_CALIB || WG_JUMP
+    memcpy((void *)V.k2, (void *)VK2, sizeof VK2);
+#endif
     F.q_scale = WG_S_MIN;  /* both couplings start from the quiet-flight Q */
     F.ratio = 1.0f;
     F.w[0] = 1.0f;  /* persistence: W = V = e_0 */
@@ -205,6 +280,222 @@ float wg_pade(float x)
     return (d + x) / (d - x);
 }
 
+#if WG_CALIB
+/* ---- the calibrated radio aids (docs/akf.md section 10.4; firmware.aids, firmware.wingman._calibrated_aids) ----
+ * Straight-line arithmetic as programs for the float machine, branches and trigonometry in C. */
+
+/* RT1 = lag_decay(ms) = Pade(-ms / (2 tau))^2 (firmware.aids.lag_decay): 1 for ms <= 0, 0 from 4 tau on.
+ * PADE2 (the last seven instructions) squares the (2,2) Pade approximant of RT1 in place, as wg_pade. */
+static __code const uint8_t DECAY[] = {
+    MUL(RT1, RT1, KDEC),
+    MUL(RT2, RT1, RT1), ADD(RT2, RT2, K12), MUL(RT1, K6, RT1), ADD(RT3, RT2, RT1), SUB(RT2, RT2, RT1),
+    DIV(RT1, RT3, RT2), MUL(RT1, RT1, RT1),
+};
+#define PADE2 (DECAY + 3)
+static void decay(int16_t ms)
+{
+    float d = 0.0f;
+    if (ms < WG_DECAY_MS) {
+        d = 1.0f;
+        if (ms > 0) {
+            V.t[RT1] = (float)ms;
+            VM(DECAY);
+            return;
+        }
+    }
+    V.t[RT1] = d;
+}
+
+/* LeaderZOH._carry: RT0 (the gap just after a step) carried span ms on, the leader's steps strictly inside
+ * (at most 8) taken with its command: e = e D(T) + cmd T each, then e D(rest). Returns the steps taken. */
+static __code const uint8_t ZSTEP[] = {MUL(RT0, RT0, KZDT), MUL(RT1, ZCMD, KT), ADD(RT0, RT0, RT1)};
+static __code const uint8_t ZREST[] = {MUL(RT0, RT0, RT1)};
+static uint8_t carry(int16_t span)
+{
+    uint8_t n = 0;
+    while (span > WG_T_MS && n < 8) {
+        VM(ZSTEP);
+        span -= WG_T_MS;
+        n++;
+    }
+    decay(span);
+    VM(ZREST);
+    return n;
+}
+
+/* observe: e <- carry(e, dt) + a_c T (a_c T alone on the first frame); w = wrap(theta - heading) / dt */
+static __code const uint8_t ZFIRST[] = {MUL(ZE, SLA, KT)};
+static __code const uint8_t ZOBS[] = {MUL(RT1, SLA, KT), ADD(ZE, RT0, RT1), SUB(RT1, SLH, ZH)};
+static __code const uint8_t ZTURN[] = {MUL(RT2, RT2, KMS), DIV(ZW, RT1, RT2)};
+/* at(age): e_now = carry(e, age) (RT0); dv = n cmd T - (e_now - e); a_now = e_now / tau;
+ * e_end = (e_now D(to) + cmd T) D(T - to), to = (n + 1) T - age; a_mean = (cmd T - (e_end - e_now)) / T */
+static __code const uint8_t ZAT1[] = {
+    MUL(RT4, RT4, ZCMD), MUL(RT4, RT4, KT), SUB(RT5, RT0, ZE), SUB(ZDV, RT4, RT5),
+    MUL(RT6, RT0, RT1), MUL(RT7, ZCMD, KT), ADD(RT6, RT6, RT7), DIV(ZAN, RT0, KTAU),
+};
+static __code const uint8_t ZAT2[] = {MUL(RT6, RT6, RT1), SUB(RT6, RT6, RT0), SUB(RT6, RT7, RT6), DIV(ZAM, RT6, KT)};
+
+static int16_t ms16(int32_t ms)
+{
+    return ms < 0 ? 0 : (ms > 30000 ? 30000 : (int16_t)ms);
+}
+
+/* radio_aids with the lead (a, dv, w) of LeaderZOH (or the broadcast command, w = 0), the split c / c_out
+ * and the speed's variance from the bearing:
+ *   vl = v_L + dv (>= 0 if v_L is), h = theta_L + w age (after the bearing), zu = vl cl - v_W cw,
+ *   vt = vl sl - v_W sw, geo = vt^2 / r, c = a cl - a_W cw + geo - vl w sl,  (a: the mean over the period
+ *   with input_split, else a_now), c_out = c + (a_now - a_mean) cl, R_u = R_U + POS_VAR vt^2 / r^2.
+ * Registers: RT7 vl, RT6 zu, RT5 vt, RT4 geo, RT3 R_u, RT0 h then c; RT5 c_out (after vt). */
+static __code const uint8_t AID1[] = {
+#if WG_ZOH
+    ADD(RT7, SLS, ZDV), MUL(RT0, ZW, SAGE), ADD(RT0, SLH, RT0),
+#else
+    MUL(RT7, SLA, SAGE), ADD(RT7, SLS, RT7), ADD(RT0, SLH, KZERO),
+#endif
+    SUB(RT1, RT0, SBETA), SUB(RT2, SHD, SBETA),  /* theta_L - beta, theta_W - beta */
+};
+static __code const uint8_t AID2[] = {
+    MUL(RT1, RT7, SCL), MUL(RT2, SOS, SCW), SUB(RT6, RT1, RT2),
+    MUL(RT1, RT7, SSL), MUL(RT2, SOS, SSW), SUB(RT5, RT1, RT2),
+    ADD(RT4, KZERO, KZERO), ADD(RT3, KRU, KZERO),
+};
+static __code const uint8_t AIDGEO[] = {  /* r_aid > 1 */
+    MUL(RT1, RT5, RT5), DIV(RT4, RT1, SRA),
+    MUL(RT1, KPV, RT5), MUL(RT1, RT1, RT5), MUL(RT2, SRA, SRA), DIV(RT1, RT1, RT2), ADD(RT3, KRU, RT1),
+};
+static __code const uint8_t AID3[] = {
+#if WG_SPLIT
+    MUL(RT1, ZAM, SCL),
+#elif WG_ZOH
+    MUL(RT1, ZAN, SCL),
+#else
+    MUL(RT1, SLA, SCL),
+#endif
+    MUL(RT2, SOA, SCW), SUB(RT1, RT1, RT2), ADD(RT1, RT1, RT4), MUL(RT2, RT7, ZW), MUL(RT2, RT2, SSL),
+    SUB(RT0, RT1, RT2),
+#if WG_SPLIT
+    SUB(RT1, ZAN, ZAM), MUL(RT1, RT1, SCL), ADD(RT5, RT0, RT1),
+#else
+    ADD(RT5, RT0, KZERO),
+#endif
+};
+
+/* the line of sight: dx, dy (RT1, RT2) to the broadcast position extrapolated over the age, d2 (RT3) */
+static __code const uint8_t LOS[] = {
+    MUL(RT1, SLS, SCH), MUL(RT1, RT1, SAGE), ADD(RT1, SLX, RT1), SUB(RT1, RT1, SX),
+    MUL(RT2, SLS, SSH), MUL(RT2, RT2, SAGE), ADD(RT2, SLY, RT2), SUB(RT2, RT2, SY),
+    MUL(RT3, RT1, RT1), MUL(RT4, RT2, RT2), ADD(RT3, RT3, RT4),
+};
+static __code const uint8_t ZCOPY[] = {ADD(RT0, ZE, KZERO)};
+
+uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
+{
+    (void)c;
+    (void)zu;  /* always wg_out.aid_c, aid_zu (wg_cycle.c) */
+    memcpy((void *)&V.s.lx, (void *)&wg_in.lx, 11 * sizeof(float));
+    V.s.cw = 1.0f;  /* stale: c = -a_W */
+    wg_out.aid_ru = WG_R_U;
+    if (!leader)
+        goto stale;
+    /* the line of sight as wg_aids.c has it (the autopilot's bearing too) */
+    V.s.age = (float)(age_ms < WG_AID_TIMEOUT_MS ? age_ms : WG_AID_TIMEOUT_MS) * 0.001f;
+    V.s.ch = cosf(V.s.lh);
+    V.s.sh = sinf(V.s.lh);
+    VM(LOS);
+    wg_d2 = V.t[RT3];
+    wg_beta = wg_d2 > 1.0f ? atan2f(V.t[RT2], V.t[RT1]) : wg_in.heading;
+    V.s.beta = wg_beta;
+#if WG_ZOH
+    if (!V.z.valid || wg_in.leader_ms != V.z.t_ms) {  /* a newer leader frame: observe it */
+        if (!V.z.valid) {
+            VM(ZFIRST);
+        } else {
+            int16_t dt = ms16((int32_t)(wg_in.leader_ms - V.z.t_ms));
+            VM(ZCOPY);
+            carry(dt);
+            VM(ZOBS);
+            V.t[RT1] = wg_wrap(V.t[RT1]);
+            V.t[RT2] = (float)dt;
+            V.z.w = 0.0f;
+            if (dt > 0 && dt <= WG_TURN_GAP_MS)
+                VM(ZTURN);
+        }
+        V.z.valid = 1;
+        V.z.t_ms = wg_in.leader_ms;
+        memcpy((void *)&V.z.h, (void *)&V.s.lh, 3 * sizeof(float));  /* heading, (speed), command */
+    }
+#endif
+    if (age_ms > WG_AID_TIMEOUT_MS)
+        goto stale;
+#if WG_ZOH
+    {
+        int16_t a = ms16(age_ms), to;
+        uint8_t n;
+        VM(ZCOPY);
+        n = carry(a);
+        V.t[RT4] = (float)n;
+        to = (int16_t)(n + 1) * WG_T_MS - a;
+        if (to < 0)
+            to = 0;
+        decay(to);
+        VM(ZAT1);
+        decay(WG_T_MS - to);
+        VM(ZAT2);
+    }
+#endif
+    VM(AID1);
+    if (V.t[RT7] < 0.0f && wg_in.lspeed >= 0.0f)
+        V.t[RT7] = 0.0f;
+    V.s.cl = cosf(V.t[RT1]);
+    V.s.sl = sinf(V.t[RT1]);
+    V.s.cw = cosf(V.t[RT2]);
+    V.s.sw = sinf(V.t[RT2]);
+    VM(AID2);
+    if (V.s.ra > 1.0f)
+        VM(AIDGEO);
+    VM(AID3);
+    wg_out.aid_zu = V.t[RT6];
+    wg_out.aid_c = V.t[RT0];
+    wg_out.aid_c_out = V.t[RT0];
+#if WG_C_OUT
+    wg_out.aid_c_out = V.t[RT5];
+#endif
+#if WG_BEARING
+    wg_out.aid_ru = V.t[RT3];
+#endif
+    return 1;
+stale:
+    wg_out.aid_c = -wg_in.own_accel;
+    wg_out.aid_c_out = wg_out.aid_c;
+    return 0;
+}
+
+#if WG_OWN_MEAN && WG_USE_INPUT
+/* own_accel = "period-mean", after the autopilot set the wheel targets (firmware.wingman: f.c = radio_aids(...,
+ * own_mean_accel(...), ...)): a = ((v_read - v_t) + (cmd - v_read)(1 - D(T - tof))) / T, clipped, and the held
+ * c's own term -a_W cw becomes -a cw: c += (a_W - a) cw. D's argument -(T - tof)/(2 tau) = (tof/tau - T/tau)/2. */
+static __code const uint8_t OWN1[] = {SUB(RT1, SXTOF, KTT), MUL(RT1, RT1, K05)};
+static __code const uint8_t OWN2[] = {
+    ADD(RT0, SVL, SVR), MUL(RT0, K05, RT0), SUB(RT1, K1, RT1), SUB(RT2, RT0, SVREAD), MUL(RT2, RT2, RT1),
+    SUB(RT3, SVREAD, SOS), ADD(RT2, RT3, RT2), DIV(RT2, RT2, KT),
+};
+static __code const uint8_t OWN3[] = {SUB(RT3, SOA, RT2), MUL(RT3, RT3, SCW), ADD(FC, FC, RT3)};
+
+void wg_own_mean(float v_read, float x_tof)
+{
+    V.s.vread = v_read;
+    V.s.xtof = x_tof;
+    memcpy((void *)&V.s.os, (void *)&wg_in.own_speed, 2 * sizeof(float));  /* v_t, a_W */
+    memcpy((void *)&V.s.vl, (void *)&wg_out.vl, 2 * sizeof(float));       /* the new wheel targets */
+    VM(OWN1);
+    vm(PADE2, 7);
+    VM(OWN2);
+    V.t[RT2] = wg_clamp(V.t[RT2], -WG_MAX_WHEEL_ACCEL, WG_MAX_WHEEL_ACCEL);
+    VM(OWN3);
+}
+#endif
+#endif
+
 #if WG_CENSOR
 /* The Tobit update on an echo timeout, estimation.kf.KalmanFilter._censored_update: the range was beyond
  * the reach b (referred to the trigger with the predicted u), or the echo dropped out (probability p):
@@ -251,6 +542,21 @@ static void censored_update(void)
 }
 #endif
 
+#if WG_BEARING
+#define WG_RU wg_in.r_u  /* speed_var_model = "bearing": this cycle's R_u (kf: R_u set before the step) */
+#else
+#define WG_RU WG_R_U
+#endif
+#if WG_JUMP
+/* input_jump (kf.step): RT0 = c; v = (kappa d) d, d = c - c_held; P00 += (v h) h, P01 += (v h) T, P11 += (v T) T */
+static __code const uint8_t JUMP1[] = {SUB(RT1, RT0, FC), MUL(RT0, KJUMP, RT1), MUL(RT0, RT0, RT1)};
+static __code const uint8_t JSTALE[] = {ADD(RT0, RT0, KSV)};
+static __code const uint8_t JUMP2[] = {
+    MUL(RT1, RT0, KH), MUL(RT1, RT1, KH), ADD(FP0, FP0, RT1), MUL(RT1, RT0, KH), MUL(RT1, RT1, KT), ADD(FP1, FP1, RT1),
+    MUL(RT1, RT0, KT), MUL(RT1, RT1, KT), ADD(FP3, FP3, RT1),
+};
+#endif
+
 /* Measurement update (and the initialization on the first range).
  * Returns 1 if the layer must run this cycle (Python: _after_update called). */
 uint8_t wg_akf_update(uint8_t have_z, float z, float c, uint8_t have_zu, float zu)
@@ -264,6 +570,17 @@ uint8_t wg_akf_update(uint8_t have_z, float z, float c, uint8_t have_zu, float z
 #endif
     F.rejected = 0;  /* this cycle's range measurement was gated out */
     F.rejected_u = 0;
+#if WG_JUMP
+    if (F.initialized) {  /* kf.step: v = kappa (c - c_held)^2 (+ stale_input_var, the radio aid stale), P += v G G' */
+        V.t[RT0] = c;
+        VM(JUMP1);
+#if WG_STALE_VAR && WG_USE_SPEED
+        if (!have_zu)
+            VM(JSTALE);
+#endif
+        VM(JUMP2);
+    }
+#endif
     if (F.initialized || have_z)
         F.c = c;
     if (!F.initialized) {
@@ -274,12 +591,12 @@ uint8_t wg_akf_update(uint8_t have_z, float z, float c, uint8_t have_zu, float z
         if (have_zu)
             F.x[1] = zu;
         F.p[0] = WG_R;
-        F.p[3] = have_zu ? WG_R_U : WG_P0_U;
+        F.p[3] = have_zu ? WG_RU : WG_P0_U;
         F.p[5] = WG_P0_A;
         F.initialized = 1;
         return 1;
     }
-#if WG_STALE_VAR && WG_USE_SPEED
+#if WG_STALE_VAR && WG_USE_SPEED && !WG_JUMP
     if (!have_zu) {  /* the radio aid stale: the leader's unknown acceleration, v G G' (kf.step stale_input_var) */
         F.p[0] += WG_SV_HH;
         F.p[1] += WG_SV_HT;
@@ -296,7 +613,7 @@ uint8_t wg_akf_update(uint8_t have_z, float z, float c, uint8_t have_zu, float z
         censored_update();
 #endif
     if (have_zu)  /* speed: H = e_1, c = column 1 of P; gated like a range outlier */
-        F.rejected_u = gated_update(1, zu, WG_R_U, &F.consecutive_u);
+        F.rejected_u = gated_update(1, zu, WG_RU, &F.consecutive_u);
     return 1;
 }
 
@@ -360,7 +677,9 @@ void wg_akf_estimate(void)
     wg_out.rejected_u = F.rejected_u;
     wg_out.r = F.x[0];
     wg_out.u = F.x[1];
-#if WG_USE_INPUT
+#if WG_USE_INPUT && WG_C_OUT
+    wg_out.a = F.x[2] + wg_in.c_out;  /* a-hat with the input at the trigger (kf: c_out), not the held one */
+#elif WG_USE_INPUT
     wg_out.a = F.x[2] + F.c;
 #else
     wg_out.a = F.x[2];
@@ -380,9 +699,14 @@ float wg_akf_q_scale(void)
 }
 
 /* state copy for the compute-ahead of the no-echo branch (wg_main.c): 0 saves, 1 restores */
-static WG_XDATA wg_akf_t F_saved;
+#if WG_CALIB || WG_JUMP
+#define WG_AKF_SAVED (offsetof(struct vregs, s) - offsetof(struct vregs, f))  /* the filter and LeaderZOH */
+#else
+#define WG_AKF_SAVED sizeof(wg_akf_t)
+#endif
+static WG_XDATA uint8_t F_saved[WG_AKF_SAVED];
 
 void wg_akf_save(uint8_t restore)
 {
-    wg_xfer(&F, &F_saved, sizeof(wg_akf_t), restore);
+    wg_xfer(&F, F_saved, WG_AKF_SAVED, restore);
 }

@@ -58,7 +58,7 @@ float wg_root(float x)
     return g.f;
 }
 
-static float clampf(float v, float lo, float hi)
+float wg_clamp(float v, float lo, float hi)
 {
     return v < lo ? lo : (v > hi ? hi : v);
 }
@@ -90,7 +90,7 @@ static float steer(uint8_t leader, float limit)
     if (!leader)
         return 0.0f;
     bearing_err += 0.4f * (bearing_now - bearing_err);  /* ~0.25 s low-pass */
-    return clampf(WG_K_HEADING * bearing_err, -limit, limit);
+    return wg_clamp(WG_K_HEADING * bearing_err, -limit, limit);
 }
 
 static float lead_speed(uint8_t leader, float age)
@@ -124,7 +124,7 @@ void wg_ap_command(uint8_t mode, uint8_t ev, uint8_t leader, float age)
             evade_heading = wg_in.heading + WG_EVADE_OFFSET;
         wg_out.v = ramp(0.0f, 0.0f, WG_EVADE_DECEL_T);
         if (wg_out.v != 0.0f || !leader) {
-            wg_out.w = clampf(2.0f * wg_wrap(evade_heading - wg_in.heading), -WG_EVADE_YAW_RATE, WG_EVADE_YAW_RATE);
+            wg_out.w = wg_clamp(2.0f * wg_wrap(evade_heading - wg_in.heading), -WG_EVADE_YAW_RATE, WG_EVADE_YAW_RATE);
             return;
         }
     } else {
@@ -135,7 +135,7 @@ void wg_ap_command(uint8_t mode, uint8_t ev, uint8_t leader, float age)
         if (recover) {
             r = wg_radio_r;
             u = (wg_in.flags & WG_IN_ZU) ? wg_in.zu : 0.0f;
-            down_T = clampf(-wg_in.laccel, WG_FM_DECEL, WG_EVADE_DECEL) * WG_T;
+            down_T = wg_clamp(-wg_in.laccel, WG_FM_DECEL, WG_EVADE_DECEL) * WG_T;
         }
         if (mode == WG_FORMATION || recover) {
             law = WG_KP_SEP * (r - WG_D) + WG_KD_SEP * u;
@@ -163,9 +163,9 @@ float wg_duty_for_speed(float v)
 
 void wg_mix(float v, float w)
 {
-    float half = clampf(WG_HALF_WHEEL_BASE * w, -WG_V_MAX, WG_V_MAX);
+    float half = wg_clamp(WG_HALF_WHEEL_BASE * w, -WG_V_MAX, WG_V_MAX);
     float room = WG_V_MAX - fabsf(half);
-    v = clampf(v, -room, room);
+    v = wg_clamp(v, -room, room);
     wg_out.vl = v - half;
     wg_out.vr = v + half;
     wg_out.dl = wg_duty_for_speed(wg_out.vl);

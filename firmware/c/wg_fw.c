@@ -60,14 +60,24 @@ static WG_XDATA uint32_t own_ticks;    /* own_motion's echo time, Timer0 counts 
  * since the last read. A function of its own, without parameters: its temporaries are off the
  * stack before the aids' deep float calls (wg_fw_cycle's frame lies under the echo ISR's pushes
  * when the echo comes during the aids, and the stack has little to spare). */
+#if WG_OWN_MEAN && WG_USE_INPUT
+static WG_XDATA float own_read, own_x;  /* the mean wheel speed read and tof / tau, for wg_own_mean */
+#endif
 static void own_motion(void)
 {
     float e, x, c;
     c = 0.5f * (cmd_l + cmd_r);                 /* cmd */
-    e = 0.5f * wg_in.own_speed - c;             /* v_read - cmd */
+    e = 0.5f * wg_in.own_speed;                 /* v_read */
+#if WG_OWN_MEAN && WG_USE_INPUT
+    own_read = e;
+#endif
+    e = e - c;                                  /* v_read - cmd */
     x = WG_TIMEOUT_PER_TAU;                     /* tof / tau */
     if (own_ticks)
         x = (float)own_ticks * WG_TICK_PER_TAU;
+#if WG_OWN_MEAN && WG_USE_INPUT
+    own_x = x;
+#endif
     e = e * wg_pade(x);                         /* e^x: Pade (2,2), firmware.aids.exp_lag (no expf is linked) */
     wg_in.own_speed = c + e;
     e = e * -WG_INV_WHEEL_TAU;
@@ -120,6 +130,10 @@ uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile
         return 0;    /* computed ahead, and the echo came meanwhile: the caller restores the state */
     wg_in.c = wg_out.aid_c;
     wg_in.zu = wg_out.aid_zu;
+#if WG_CALIB
+    wg_in.c_out = wg_out.aid_c_out;  /* the calibrated aids (wg_akf.c): c at the trigger, the speed's variance */
+    wg_in.r_u = wg_out.aid_ru;
+#endif
     if (wg_out.aid_fresh)
         wg_in.flags |= WG_IN_ZU;
     /* recovering: an echo that disagrees with the radio range is refused */
@@ -159,6 +173,10 @@ uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile
         wg_in.flags |= WG_IN_Z;
     wg_in.z = z;
     wg_on_echo();    /* update, guard, autopilot, mixing */
+#if WG_OWN_MEAN && WG_USE_INPUT
+    if (wg_out.valid)  /* the c the filter holds over the coming period: the own mean under the new targets */
+        wg_own_mean(own_read, own_x);
+#endif
     cmd_l = wg_out.vl;
     cmd_r = wg_out.vr;
     return 1;

@@ -144,9 +144,12 @@ def compare(scn: Scenario, filter_name: str, vec: CycleVectors, run: SimRun, nam
     cmd_dec["aid_fresh"] = np.flatnonzero(~fresh_ok).tolist()
     both_fresh = o["aid_fresh"].astype(bool) & own["aid_fresh"].astype(bool)
     cmd_err, cmd_abs = {}, {}
-    for k in COMMANDS:
-        sel = both_fresh if k == "aid_zu" else (fresh_ok if k == "aid_c" else np.ones(n, bool))
-        if k == "aid_c":
+    defs = params.defines
+    commands = COMMANDS + (("aid_c_out",) if defs.get("WG_C_OUT") == "1" else ()) + \
+        (("aid_ru",) if defs.get("WG_BEARING") == "1" else ())
+    for k in commands:
+        sel = both_fresh if k in ("aid_zu", "aid_ru") else (fresh_ok if k in ("aid_c", "aid_c_out") else np.ones(n, bool))
+        if k in ("aid_c", "aid_c_out"):
             sel = sel.copy()
             sel[ties] = False
         d = np.abs(o[k][sel].astype(float) - own[k][sel])

@@ -133,17 +133,14 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
         raise UsageError(f"the 8051 firmware implements the filters {', '.join(FIRMWARE_FILTERS)}, "
                          f"not {filter_name!r}")
     f = make_estimator(filter_name, scn)
-    fc = scn.filter  # the calibration keys of docs/akf.md section 10, Python only so far
-    calib = [f"{k} = {v!r}" for k, v, off in (("filter.leader_accel", fc.leader_accel, "command"),
-                                                ("filter.speed_var_model", fc.speed_var_model, "fixed"),
-                                                ("filter.input_var", fc.input_var, 0.0),
-                                                ("filter.range_walk", fc.range_walk, 0.0),
-                                                ("filter.input_split", fc.input_split, False),
-                                                ("filter.own_accel", fc.own_accel, "trigger"),
-                                                ("filter.input_jump", fc.input_jump, 0.0)) if v != off]
+    fc = scn.filter  # the calibration keys of docs/akf.md section 10: those not in the C image are refused
+    calib = [f"{k} = {v!r}" for k, v, ok in (("filter.leader_accel", fc.leader_accel, ("command", "zoh-turn")),
+                                               ("filter.input_var", fc.input_var, (0.0,)),
+                                               ("filter.range_walk", fc.range_walk, (0.0,))) if v not in ok]
     if calib:
-        raise UsageError(f"scenario {scn.name!r}: {', '.join(calib)} is not in the 8051 image yet "
-                         "(docs/akf.md section 10): set the default")
+        raise UsageError(f"scenario {scn.name!r}: {', '.join(calib)} is not in the 8051 image (it has "
+                         "filter.leader_accel 'command' or 'zoh-turn', input_split, speed_var_model, own_accel, "
+                         "input_jump; docs/akf.md section 10.4): set the default")
     if not isinstance(f, AdaptiveKalmanFilter) or not f._fast:
         raise UsageError(f"filter {filter_name!r} of scenario {scn.name!r} is not the default AKF hot path "
                          "(range-only layer, M = 3, smoothed detector, qscale): the C does not implement it")
@@ -188,6 +185,7 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
     sv = f.stale_input_var  # kf.step: v G G' on a step without a speed measurement (the radio aid stale)
     d |= {"WG_STALE_VAR": str(int(sv > 0.0)), "WG_SV_HH": _f32(sv * f.h * f.h), "WG_SV_HT": _f32(sv * f.h * f.T),
           "WG_SV_TT": _f32(sv * f.T * f.T)}
+    d |= _calibrated_defines(scn, f, T_ms)
     gc = scn.guard
     d |= {
         "WG_GUARD_ENABLED": str(int(guard_enabled)),
@@ -230,6 +228,43 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
     }
     d |= _board_defines(scn, clock)
     return FirmwareParams(scn.name, filter_name, d)
+
+
+def _calibrated_defines(scn: Scenario, f, T_ms: int) -> dict[str, str]:
+    """The calibrated inputs of docs/akf.md section 10.4 (firmware.wingman._calibrated_aids, kf.step; wg_akf.c).
+
+    WG_ZOH: the leader's stepped speed reference and its turn (LeaderZOH); WG_SPLIT: propagate with its mean
+    acceleration over the period, report a-hat with the one at the trigger; WG_BEARING: the speed's variance
+    from the bearing; WG_OWN_MEAN: the held c's own term the mean over the coming period; WG_JUMP: input_jump.
+    """
+    from ..firmware.aids import lag_decay
+
+    fc, rb = scn.filter, scn.robot
+    zoh = fc.leader_accel == "zoh-turn"
+    split = zoh and fc.input_split
+    bearing = fc.speed_var_model == "bearing"
+    own_mean = fc.own_accel == "period-mean"
+    calib = zoh or bearing or own_mean
+    jump = f.input_jump > 0.0  # kf: 0 unless use_input
+    return {
+        "WG_CALIB": str(int(calib)),
+        "WG_ZOH": str(int(zoh)),
+        "WG_SPLIT": str(int(split)),
+        "WG_BEARING": str(int(bearing)),
+        "WG_OWN_MEAN": str(int(own_mean)),
+        "WG_C_OUT": str(int(split or own_mean)),
+        "WG_JUMP": str(int(jump)),
+        "WG_JUMP_K": _f32(f.input_jump),
+        "WG_SV": _f32(f.stale_input_var),
+        # LeaderZOH in integer ms: lag_decay(T) per step, lag_decay(ms) = Pade(ms * DECAY_K)^2 below 4 tau
+        "WG_ZOH_DT": _f32(lag_decay(scn.period, rb.wheel_tau)),
+        "WG_DECAY_K": _f32(-0.5 / (1000.0 * rb.wheel_tau)),
+        "WG_DECAY_MS": str(_ms_ge(4.0 * rb.wheel_tau)),
+        "WG_TURN_GAP_MS": str(_ms_gt(0.5)),  # LeaderZOH.turn_gap
+        "WG_WHEEL_TAU": _f32(rb.wheel_tau),
+        "WG_T_PER_TAU": _f32(scn.period / rb.wheel_tau),
+        "WG_POS_VAR": _f32(scn.radio.position_noise_std ** 2 + rb.position_noise_std ** 2),
+    }
 
 
 def _censor_defines(f) -> dict[str, str]:

@@ -80,6 +80,12 @@ def akf_float32(params: FirmwareParams, vec: CycleVectors, sdcc: bool = True) ->
     stale = d.get("WG_STALE_VAR") == "1" and use_speed
     if stale:
         SV_HH, SV_HT, SV_TT = (const(k) for k in ("WG_SV_HH", "WG_SV_HT", "WG_SV_TT"))
+    # the calibrated inputs (docs/akf.md section 10.4): a-hat with c at the trigger, R_u per cycle, input_jump
+    c_out_on = d.get("WG_C_OUT") == "1" and use_input and vec.stream.c_out is not None
+    bearing = d.get("WG_BEARING") == "1"
+    jump = d.get("WG_JUMP") == "1"
+    if jump:
+        KJ, KSV = const("WG_JUMP_K"), const("WG_SV")
     zero, one, two = F(0.0), F(1.0), F(2.0)
     s, n = vec.stream, len(vec)
     out = {k: np.full(n, math.nan, dtype=np.float32) for k in ("r", "u", "a", "var_r", "q_scale")}
@@ -158,6 +164,8 @@ def akf_float32(params: FirmwareParams, vec: CycleVectors, sdcc: bool = True) ->
         z = F(s.z[k]) if have_z else zero
         zu = F(s.zu[k]) if have_zu else zero
         c = F(s.c[k]) if use_input else zero
+        co = F(s.c_out[k]) if c_out_on else c
+        ru = (F(s.zu_var[k]) if s.zu_var is not None and s.zu_var[k] == s.zu_var[k] else zero) if bearing else RU
         # wg_akf_update()
         rejected, rejected_u, run_layer = False, False, True
         if not initialized:
@@ -165,11 +173,20 @@ def akf_float32(params: FirmwareParams, vec: CycleVectors, sdcc: bool = True) ->
                 run_layer = False
             else:
                 st.update(x0=z, x1=zu if have_zu else zero, x2=zero, p00=R, p01=zero, p02=zero,
-                          p11=RU if have_zu else P0_U, p12=zero, p22=P0_A, c=c)
+                          p11=ru if have_zu else P0_U, p12=zero, p22=P0_A, c=c)
                 initialized = True
         else:
+            if jump:  # wg_akf.c: JUMP1, JSTALE, JUMP2 (the float machine's programs, in order)
+                dc = c - st["c"]
+                v = KJ * dc
+                v = v * dc
+                if stale and not have_zu:
+                    v = v + KSV
+                st["p00"] = st["p00"] + v * H * H
+                st["p01"] = st["p01"] + v * H * T
+                st["p11"] = st["p11"] + v * T * T
             st["c"] = c
-            if stale and not have_zu:  # wg_akf.c: the leader's unknown acceleration while the radio aid is stale
+            if stale and not have_zu and not jump:  # wg_akf.c: the leader's unknown acceleration while the radio aid is stale
                 st["p00"] = st["p00"] + SV_HH
                 st["p01"] = st["p01"] + SV_HT
                 st["p11"] = st["p11"] + SV_TT
@@ -186,7 +203,7 @@ def akf_float32(params: FirmwareParams, vec: CycleVectors, sdcc: bool = True) ->
                 censored()
             if have_zu:  # gated like a range outlier (kf._speed_update)
                 y = zu - st["x1"]
-                S = st["p11"] + RU
+                S = st["p11"] + ru
                 if y * y / S > GATE and consecutive_u < max_rej:
                     consecutive_u += 1
                     rejected_u = True
@@ -195,7 +212,7 @@ def akf_float32(params: FirmwareParams, vec: CycleVectors, sdcc: bool = True) ->
                     joseph(st["p01"], st["p11"], st["p12"], S, y)
         if initialized:  # wg_akf_estimate()
             out["r"][k], out["u"][k], out["var_r"][k] = float(st["x0"]), float(st["x1"]), float(st["p00"])
-            out["a"][k] = float(st["x2"] + st["c"]) if use_input else float(st["x2"])
+            out["a"][k] = float(st["x2"] + (co if c_out_on else st["c"])) if use_input else float(st["x2"])
         out["valid"][k], out["rejected"][k], out["rejected_u"][k] = initialized, rejected, rejected_u
         # wg_akf_layer()
         if run_layer:

@@ -25,7 +25,7 @@ from ..control.autopilot import Autopilot
 from ..control.mixing import mix
 from ..estimation.registry import make_estimator
 from ..acoustics import speed_of_sound
-from ..firmware.aids import radio_aids, radio_range
+from ..firmware.aids import LeaderZOH, radio_aids, radio_range, speed_variance
 from ..guard import Guard
 from .vectors import CycleVectors
 
@@ -66,6 +66,17 @@ def reference_run(scn: Scenario, vec: CycleVectors, filter_name: str = "akf-radi
         leader by ~1e-6 rad.
     """
     f = make_estimator(filter_name, scn)
+    # the calibrated inputs (docs/akf.md section 10.4): the filter takes the stream's c_out and R_u, as
+    # `wingguard filters` feeds them; the aids twin firmware.wingman._calibrated_aids on the vectors, with a
+    # LeaderZOH that observes each cycle's newest leader frame (the C's rule: the vectors hold one a cycle)
+    fc = scn.filter
+    zoh = LeaderZOH(scn.robot.wheel_tau, scn.period) if fc.leader_accel == "zoh-turn" else None
+    split = zoh is not None and fc.input_split
+    bearing = fc.speed_var_model == "bearing"
+    pos_var = scn.radio.position_noise_std ** 2 + scn.robot.position_noise_std ** 2
+    use_input, use_speed = getattr(f, "use_input", False), getattr(f, "use_speed", False)
+    c_outs = vec.stream.c_out if (vec.stream.c_out is not None and use_input) else None
+    zu_vars = vec.stream.zu_var if (vec.stream.zu_var is not None and use_speed) else None
     reach = 0.5 * speed_of_sound(scn.sensor.air_temperature) * scn.sensor.echo_timeout
     guard = Guard(scn.guard, enabled=guard_enabled, reach=reach, recover=scn.control.recover_closing > 0.0)
     ap = Autopilot(scn.control, scn.robot, scn.desired_separation, scn.period, v0=scn.leader.cruise_speed,
@@ -73,7 +84,7 @@ def reference_run(scn: Scenario, vec: CycleVectors, filter_name: str = "akf-radi
     timeouts = 0  # echo timeouts in a row (the vectors' NaN z)
     n, T_ms, s = len(vec), vec.period_ms, vec.stream
     cols = {k: np.full(n, math.nan) for k in ("r", "u", "a", "var_r", "v", "w", "vl", "vr", "dl", "dr",
-                                               "aid_c", "aid_zu", "q_scale")}
+                                               "aid_c", "aid_zu", "q_scale", "aid_c_out", "aid_ru")}
     ints = {k: np.zeros(n, dtype=np.int64) for k in ("valid", "mode", "event", "rejected", "rejected_u", "aid_fresh")}
     last_range_ms = 0
     ms = Decimal(1000)
@@ -88,7 +99,18 @@ def reference_run(scn: Scenario, vec: CycleVectors, filter_name: str = "akf-radi
         # radio aids on the stream generator's own arguments
         nav = vec.nav[k].astype(np.float32) if nav32 else vec.nav[k]
         x, y, heading, own_v, own_a, r_aid = (float(v) for v in nav)
-        c_aid, zu_aid = radio_aids(leader, age, heading, x, y, own_v, own_a, r_aid, scn.filter.aid_timeout)
+        if zoh is not None and leader is not None and (zoh.t is None or leader.t > zoh.t):
+            zoh.observe(leader.t, leader.accel_cmd, leader.heading)
+        lead = lead_now = None
+        if zoh is not None and leader is not None:
+            an, dv, w, am = zoh.at(age)
+            lead_now = (an, dv, w)
+            lead = (am, dv, w) if split else lead_now
+        c_aid, zu_aid, vt = radio_aids(leader, age, heading, x, y, own_v, own_a, r_aid, scn.filter.aid_timeout,
+                                       lead, True)
+        cols["aid_c_out"][k] = (radio_aids(leader, age, heading, x, y, own_v, own_a, r_aid, scn.filter.aid_timeout,
+                                           lead_now)[0] if split else c_aid)
+        cols["aid_ru"][k] = speed_variance(fc.speed_var, pos_var, vt, r_aid) if bearing else fc.speed_var
         cols["aid_c"][k] = c_aid
         ints["aid_fresh"][k] = zu_aid is not None
         cols["aid_zu"][k] = math.nan if zu_aid is None else zu_aid
@@ -97,7 +119,12 @@ def reference_run(scn: Scenario, vec: CycleVectors, filter_name: str = "akf-radi
         # estimator
         if estimates is None:
             speed_rejects = getattr(f, "rejects_speed", 0)
-            f.step(z, float(s.c[k]), zu)
+            if zu_vars is not None and zu_vars[k] == zu_vars[k]:
+                f.R_u = float(zu_vars[k])
+            if c_outs is not None:
+                f.step(z, float(s.c[k]), zu, c_out=float(c_outs[k]))
+            else:
+                f.step(z, float(s.c[k]), zu)
             ints["rejected_u"][k] = getattr(f, "rejects_speed", 0) > speed_rejects
             initialized = f.initialized
             rejected = bool(getattr(f, "rejected", False)) if z is not None else False

@@ -43,8 +43,8 @@ PHASES = ("aids", "bearing", "predict", "update", "layer", "guard", "autopilot",
 OVERHEAD = ("wait", "output")  # harness loop and bookkeeping
 
 OUT_FIELDS = ("r", "u", "a", "var_r", "v", "w", "vl", "vr", "dl", "dr", "aid_c", "aid_zu", "q_scale",
-              "valid", "mode", "event", "rejected", "aid_fresh", "rejected_u", "k")
-OUT_FORMAT = "<13f6BI"  # wg_out_t
+              "valid", "mode", "event", "rejected", "aid_fresh", "rejected_u", "k", "aid_c_out", "aid_ru")
+OUT_FORMAT = "<13f6BI2f"  # wg_out_t
 OUT_SIZE = struct.calcsize(OUT_FORMAT)
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
@@ -203,8 +203,8 @@ def _parse_outputs(chunks: list[str], n: int, out_addr: int) -> dict[str, np.nda
     if len(rows) != n:
         raise UsageError(f"read {len(rows)} output records for {n} cycles")
     cols = list(zip(*rows))
-    return {name: np.array(col, dtype=np.float32 if i < 13 else np.int64) for i, (name, col) in
-            enumerate(zip(OUT_FIELDS, cols))}
+    return {name: np.array(col, dtype=np.float32 if (i < 13 or name in ("aid_c_out", "aid_ru")) else np.int64)
+            for i, (name, col) in enumerate(zip(OUT_FIELDS, cols))}
 
 
 def _parse_stat(chunk: str, code_end: int) -> np.ndarray:

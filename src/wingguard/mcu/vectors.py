@@ -31,7 +31,7 @@ __all__ = ["CycleVectors", "make_vectors", "pack_input", "IN_FORMAT", "IN_SIZE",
 
 FLAG_Z, FLAG_ZU, FLAG_LEADER = 0x01, 0x02, 0x04
 FLAG_TIMEOUT = 0x08  # no echo: a stream's missing z is a timeout (the Python filter's step(z=None) default)
-IN_FORMAT = "<BfffIfffffffffff"  # wg_in_t, field by field (firmware/c/wg.h)
+IN_FORMAT = "<BfffIfffffffffffff"  # wg_in_t, field by field (firmware/c/wg.h)
 IN_SIZE = struct.calcsize(IN_FORMAT)
 
 
@@ -64,6 +64,7 @@ class CycleVectors:
         """The first n cycles."""
         s = self.stream
         cut = {f: getattr(s, f)[:n] for f in ("t", "r", "u", "a", "z", "c", "zu", "maneuver")}
+        cut |= {f: getattr(s, f)[:n] for f in ("c_imu", "zu_var", "c_out") if getattr(s, f) is not None}
         return CycleVectors(Stream(s.name, s.seed, s.T, **cut), self.period_ms, self.leader[:n], self.nav[:n])
 
 
@@ -72,9 +73,9 @@ def _recording_aids(calls: list):
     """Record every radio_aids call the stream generator makes."""
     original = _streams.radio_aids
 
-    def recorder(leader, age, heading, x, y, speed, accel, r_hat, timeout):
+    def recorder(leader, age, heading, x, y, speed, accel, r_hat, timeout, **kw):
         calls.append((leader, x, y, heading, speed, accel, r_hat))
-        return original(leader, age, heading, x, y, speed, accel, r_hat, timeout)
+        return original(leader, age, heading, x, y, speed, accel, r_hat, timeout, **kw)
 
     _streams.radio_aids = recorder
     try:
@@ -128,5 +129,9 @@ def pack_input(vec: CycleVectors, k: int) -> bytes:
     x, y, heading, speed, accel, r_aid = (float(v) for v in vec.nav[k])
     if not math.isfinite(r_aid):
         r_aid = 0.0
+    # the calibrated inputs of the filter (docs/akf.md section 10.4): c at the trigger and the speed's variance
+    c_out = float(s.c[k]) if s.c_out is None else float(s.c_out[k])
+    r_u = 0.0 if s.zu_var is None else _nan_to_zero(s.zu_var[k])
     return struct.pack(IN_FORMAT, flags, _nan_to_zero(z), float(s.c[k]), _nan_to_zero(zu),
-                       vec.leader_ms(k) & 0xFFFFFFFF, lx, ly, lh, lv, la, x, y, heading, speed, accel, r_aid)
+                       vec.leader_ms(k) & 0xFFFFFFFF, lx, ly, lh, lv, la, x, y, heading, speed, accel, r_aid,
+                       c_out, r_u)
