@@ -121,10 +121,11 @@ def test_radio_aids_turn_terms_by_hand():
     assert c == pytest.approx(vt_hand ** 2 / 15.0 - 2.0 * 0.4 * math.sin(h - beta))
 
 
-@pytest.mark.parametrize("key,value", [("filter.leader_accel", "zoh-turn"), ("filter.speed_var_model", "bearing"),
-                                       ("filter.input_var", 0.01), ("filter.input_split", True),
-                                       ("filter.range_walk", 3e-5)])
+@pytest.mark.parametrize("key,value", [("filter.input_var", 0.01), ("filter.range_walk", 3e-5),
+                                       ("filter.leader_accel", "lagged")])
 def test_the_8051_image_refuses_the_python_only_keys(key, value):
+    # (leader_accel "zoh-turn", input_split and speed_var_model "bearing" are in the image since the C port of
+    # docs/akf.md section 10.4: tests/test_mcu.py)
     from wingguard.errors import UsageError
     from wingguard.mcu.params import firmware_params
 

@@ -29,8 +29,13 @@ needs_tools = pytest.mark.skipif(not HAVE_TOOLS, reason="SDCC / s51 not installe
 
 # three scenario streams: both shipped scenarios, both firmware filters
 # plus paper's own filter, akf-radio-tobit (the censored update of an echo timeout)
-STREAMS = [("paper", "akf-radio", 0), ("paper", "akf", 1), ("bench", "akf-radio", 2), ("paper", "akf-radio-tobit", 3)]
+# and paper with the calibrated inputs of docs/akf.md section 10.4 (LeaderZOH, the turn, the split c/c_out, the
+# bearing's speed variance, the own period mean, input_jump) on, through the 38 s turn (420 cycles)
+CALIBRATED = str(Path(__file__).resolve().parents[1] / "benchmarks" / "scenarios" / "paper_calibrated.toml")
+STREAMS = [("paper", "akf-radio", 0), ("paper", "akf", 1), ("bench", "akf-radio", 2), ("paper", "akf-radio-tobit", 3),
+           (CALIBRATED, "akf-radio-tobit", 4)]
 CYCLES = 300
+STREAM_CYCLES = {CALIBRATED: 420}
 
 
 @pytest.fixture(scope="session")
@@ -48,7 +53,7 @@ def runs(cache):
     for name, filt, seed in STREAMS:
         scn = load_scenario(name)
         img = mcu_build.build_image(firmware_params(scn, filt), cache=cache)
-        vec = make_vectors(scn, seed, CYCLES)
+        vec = make_vectors(scn, seed, STREAM_CYCLES.get(name, CYCLES))
         out[(name, filt, seed)] = (scn, img, vec, run_on_s51(img, vec))
     return out
 
@@ -139,7 +144,7 @@ def test_vectors_are_the_stream_generators_own_inputs():
     assert np.array_equal(ref["aid_zu"], vec.stream.zu, equal_nan=True)
     x, y, heading = vec.nav[:, 0], vec.nav[:, 1], vec.nav[:, 2]
     assert np.all(np.abs(heading) < 1.0) and x[-1] - x[0] > 10.0  # driving along +x at ~2 m/s
-    assert len(pack_input(vec, 0)) == IN_SIZE == 61
+    assert len(pack_input(vec, 0)) == IN_SIZE == 69
 
 
 def test_cli_without_toolchain(monkeypatch, capsys):
@@ -152,7 +157,7 @@ def test_cli_without_toolchain(monkeypatch, capsys):
 # -- with the toolchain -------------------------------------------------------------
 
 @needs_tools
-@pytest.mark.parametrize("stream", STREAMS, ids=[f"{n}-{f}-{s}" for n, f, s in STREAMS])
+@pytest.mark.parametrize("stream", STREAMS, ids=[f"{Path(n).stem}-{f}-{s}" for n, f, s in STREAMS])
 def test_8051_agrees_with_python(runs, stream):
     from wingguard.mcu.agreement import MAX_OF_RMSE, RMS_OF_RMSE, compare
 
@@ -171,6 +176,73 @@ def test_8051_agrees_with_python(runs, stream):
     assert all(v <= 1.0 for v in ag.command_err.values()), ag.summary()
     assert not any(ag.command_decisions.values()), ag.summary()
     assert ag.ok
+
+
+@needs_tools
+def test_8051_flies_the_calibrated_inputs(runs):
+    """The calibrated stream's checks are not vacuous: the chip's aids computed a c_out and a bearing variance
+    that differ from c and speed_var (so check 4 compared something), its filter took the stream's c_out and
+    R_u and the input jump (check 1 bit for bit, check 3 against the float64 filter fed the same), and with
+    them its a-hat is the calibrated one: against the truth, nearer than the shipped paper filter's on the same
+    kind of stream (docs/akf.md 10.5: 0.129 against 0.297 m/s^2 over 100 runs)."""
+    from wingguard.mcu.agreement import compare
+
+    scn, img, vec, run = runs[(CALIBRATED, "akf-radio-tobit", 4)]
+    d = img.params.defines
+    assert all(d[k] == "1" for k in ("WG_CALIB", "WG_ZOH", "WG_SPLIT", "WG_BEARING", "WG_OWN_MEAN", "WG_C_OUT",
+                                     "WG_JUMP", "WG_CENSOR", "WG_STALE_VAR"))
+    o = run.outputs
+    fresh = o["aid_fresh"].astype(bool)
+    assert np.max(np.abs(o["aid_c_out"] - o["aid_c"])[fresh]) > 0.1  # the leader's a now against its period mean
+    assert np.max(o["aid_ru"][fresh]) > 1.2 * scn.filter.speed_var   # the bearing's share in the turn
+    assert np.max(np.abs(vec.stream.c_out - vec.stream.c)) > 0.1      # and the filter's a-hat took c_out
+    ag = compare(scn, "akf-radio-tobit", vec, run)
+    assert {"aid_c_out", "aid_ru"} <= set(ag.command_err) and ag.ok, ag.summary()
+    # the chip's aids against the stream generator's own (which observed every leader frame, not the newest
+    # of a cycle): the same to float32 on all but at most a few cycles
+    diff = np.abs(o["aid_c"][fresh] - vec.stream.c[fresh])
+    assert np.sum(diff > 1e-5 + 1e-5 * np.abs(vec.stream.c[fresh])) <= 2 and diff.max() < 1e-3
+    v = o["valid"].astype(bool)
+    rmse_a = float(np.sqrt(np.mean((o["a"][v] - vec.stream.a[v]) ** 2)))
+    shipped = runs[("paper", "akf-radio-tobit", 3)]
+    sv = shipped[3].outputs["valid"].astype(bool)
+    rmse_shipped = float(np.sqrt(np.mean((shipped[3].outputs["a"][sv] - shipped[2].stream.a[sv]) ** 2)))
+    assert rmse_a < 0.7 * rmse_shipped, (rmse_a, rmse_shipped)
+
+
+def test_params_of_the_calibrated_keys():
+    """mcu/params.py switches the C port on from the scenario's keys, and off for paper (its image unchanged)."""
+    from wingguard.firmware.aids import lag_decay
+
+    on = firmware_params(load_scenario(CALIBRATED), "akf-radio-tobit").defines
+    off = firmware_params(load_scenario("paper"), "akf-radio-tobit").defines
+    keys = ("WG_CALIB", "WG_ZOH", "WG_SPLIT", "WG_BEARING", "WG_OWN_MEAN", "WG_C_OUT", "WG_JUMP")
+    assert [on[k] for k in keys] == ["1"] * 7 and [off[k] for k in keys] == ["0"] * 7
+    assert on["WG_JUMP_K"] == "2.0f" and on["WG_SV"] == "4.0f" and on["WG_R_U"] == "0.001f"
+    assert on["WG_POS_VAR"] == "0.5f"  # the two 0.5 m position fixes
+    assert float(on["WG_ZOH_DT"][:-1]) == pytest.approx(math.exp(-0.1 / 0.15), rel=2e-4)
+    assert np.float32(on["WG_ZOH_DT"][:-1]) == np.float32(lag_decay(0.1, 0.15))
+    assert (on["WG_DECAY_MS"], on["WG_TURN_GAP_MS"]) == ("600", "500")  # 4 tau, LeaderZOH.turn_gap
+    # the range-only row: no input, so no jump (kf ignores input_jump without use_input)
+    assert firmware_params(load_scenario(CALIBRATED), "akf-tobit").defines["WG_JUMP"] == "0"
+
+
+@pytest.mark.parametrize("key,value", [("filter.input_var", 0.01), ("filter.range_walk", 3e-5),
+                                       ("filter.leader_accel", "lagged"), ("filter.leader_accel", "lagged-turn")])
+def test_image_refuses_the_keys_not_in_c(tmp_path, capsys, key, value):
+    """What is not ported is refused on one line naming the key, exit 2, nothing written."""
+    scn = load_scenario(CALIBRATED).with_overrides(**{key: value})
+    with pytest.raises(UsageError, match=key):
+        firmware_params(scn, "akf-radio-tobit")
+    toml = tmp_path / "s.toml"
+    text = Path(CALIBRATED).read_text()
+    line = f"{key.split('.')[1]} = {value!r}".replace("'", '"')
+    toml.write_text(text.replace("[filter]\n", f"[filter]\n{line}\n", 1) if "leader_accel" not in key
+                    else text.replace('leader_accel = "zoh-turn"', line))
+    out = tmp_path / "wg.hex"
+    assert main(["mcu-image", str(toml), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and key in err and not out.exists()
 
 
 @needs_tools
@@ -489,6 +561,55 @@ def test_flight_image_takes_a_timeout_as_censored(cache):
     radio = [run_firmware(mcu_build.build_image(firmware_params(scn, row), cache=cache, target="firmware"),
                           echoes, mbox=mbox).logs[3] for row in ("akf-radio", "akf-radio-tobit")]
     assert (radio[0]["r"], radio[0]["var_r"]) == (radio[1]["r"], radio[1]["var_r"])
+
+
+@needs_tools
+def test_flight_image_holds_the_own_period_mean_and_the_input_jump(cache):
+    """own_accel = "period-mean" and input_jump in the flashable image of the calibrated scenario, by hand.
+
+    No radio (c is the own term only, -a_W), encoders at 1.8 m/s under 2 m/s targets. The filter starts at
+    cycle 1; after its command the chip replaces the held c by minus the own mean acceleration over the coming
+    period, a = ((v_read - v_t) + (cmd - v_read)(1 - e^-(T - tof)/tau)) / T, v_t = cmd' + (v_read - cmd')
+    e^(tof/tau) (math.exp; cmd' the targets before, cmd those just set). Cycle 2 times out and, without radio,
+    only predicts from x = (z, 0, 0): u = T c_held, r = z + T^2/2 c_held, and its P11 has the jump
+    kappa (c_2 - c_held)^2 T^2 on top of the same prediction, so against the image without own_accel both
+    differ by exactly what the held c's change predicts. Also: >= 1 KB of flash free with the port."""
+    from wingguard.mcu.sim import run_firmware
+
+    scn = load_scenario(CALIBRATED)
+    T, tau, kappa = scn.period, scn.robot.wheel_tau, scn.filter.input_jump
+    ranges = [15.0, 15.1, None, 15.0]
+    echoes = [r if r is None else _echo_counts(r, scn) for r in ranges]
+    mbox = [(k, 0.0, 0.0, 0.0, 1800 * k, 1800 * k) for k in range(len(ranges))]
+    logs = {}
+    for own in ("period-mean", "trigger"):
+        img = mcu_build.build_image(firmware_params(scn.with_overrides(**{"filter.own_accel": own})), cache=cache,
+                                    target="firmware")
+        assert img.params.defines["WG_OWN_MEAN"] == str(int(own == "period-mean"))
+        assert img.memory.code + 1024 <= img.memory.limits.code, img.memory.code
+        logs[own] = run_firmware(img, echoes, mbox=mbox).logs
+    on, off = logs["period-mean"], logs["trigger"]
+    assert all(L["omega_cmd"] == 0.0 for L in on[:2])  # straight: the mean wheel target is v_cmd
+    for k in (0, 1):  # identical up to the filter's first command
+        assert np.array_equal([on[k][f] for f in ("r", "u", "var_u", "c", "v_cmd")],
+                              [off[k][f] for f in ("r", "u", "var_u", "c", "v_cmd")], equal_nan=True)
+    tof = on[1]["echo_ticks"] / 22_118_400
+    v_read, cmd_before, cmd = 1.8, on[0]["v_cmd"], on[1]["v_cmd"]
+    v_t = cmd_before + (v_read - cmd_before) * math.exp(tof / tau)
+    a_w = (cmd_before - v_t) / tau
+    a_mean = ((v_read - v_t) + (cmd - v_read) * (1.0 - math.exp(-(T - tof) / tau))) / T
+    assert on[1]["c"] == pytest.approx(-a_w, abs=2e-3)  # the c of the step: the own term at the trigger
+    assert abs(a_mean - a_w) > 0.3  # the two differ (a ramp's sawtooth: the trigger sees its bottom)
+    c_held = {"period-mean": -a_mean, "trigger": -a_w}
+    for own, L in logs.items():
+        assert math.isnan(L[2]["z"]) and math.isnan(L[2]["zu"])
+        assert L[2]["u"] == pytest.approx(T * c_held[own], abs=3e-4), own
+        assert L[2]["r"] == pytest.approx(L[1]["r"] + 0.5 * T * T * c_held[own], abs=2e-5), own
+        assert L[2]["c"] == on[2]["c"]  # this cycle's own term: the same targets in both
+    c2 = on[2]["c"]
+    jump = kappa * T * T * ((c2 - c_held["period-mean"]) ** 2 - (c2 - c_held["trigger"]) ** 2)
+    assert abs(jump) > 1e-3
+    assert on[2]["var_u"] - off[2]["var_u"] == pytest.approx(jump, rel=2e-3, abs=2e-6)
 
 
 @needs_tools

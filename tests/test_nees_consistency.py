@@ -129,15 +129,16 @@ def test_own_mean_accel_clips():
     assert own_mean_accel(3.0, 3.0, 0.0, 0.0, T, 0.15, 4.0) == -4.0
 
 
-@pytest.mark.parametrize("key,value", [("filter.own_accel", "period-mean"), ("filter.input_jump", 2.0)])
-def test_the_keys_default_off_and_the_8051_refuses_them(key, value):
-    from wingguard.errors import UsageError
+@pytest.mark.parametrize("key,value,define", [("filter.own_accel", "period-mean", "WG_OWN_MEAN"),
+                                              ("filter.input_jump", 2.0, "WG_JUMP")])
+def test_the_keys_default_off_and_the_8051_image_has_them(key, value, define):
+    # (refused by the image before the C port of docs/akf.md section 10.4; tests/test_mcu.py checks the port)
     from wingguard.mcu.params import firmware_params
 
     scn = load_scenario("paper")
     assert scn.filter.own_accel == "trigger" and scn.filter.input_jump == 0.0
-    with pytest.raises(UsageError, match=key):
-        firmware_params(scn.with_overrides(**{key: value}), "akf-radio")
+    assert firmware_params(scn, "akf-radio").defines[define] == "0"
+    assert firmware_params(scn.with_overrides(**{key: value}), "akf-radio").defines[define] == "1"
 
 
 def _calibrated():
