@@ -210,6 +210,24 @@ def test_8051_flies_the_calibrated_inputs(runs):
     assert rmse_a < 0.7 * rmse_shipped, (rmse_a, rmse_shipped)
 
 
+@needs_tools
+def test_8051_leader_model_off_the_period_grid(cache):
+    """A leader clock 37 ms behind the wingman's: every age and gap off the 100 ms grid, so LeaderZOH's
+    lag_decay takes its Pade path (on the grid it is the constant e^-T/tau), and the chip's c, c_out and R_u
+    still agree with the Python LeaderZOH / radio_aids / speed_variance (check 4), the filter with the rest."""
+    from wingguard.mcu.agreement import compare
+    from wingguard.mcu.sim import run_on_s51
+    from wingguard.mcu.vectors import make_vectors
+
+    scn = load_scenario(CALIBRATED)
+    vec = make_vectors(scn, 5, 300)
+    vec = replace(vec, leader=tuple(None if L is None else replace(L, t=L.t - 0.037) for L in vec.leader))
+    assert {vec.age_ms(k) % 100 for k in range(300) if vec.leader[k] is not None} == {37}
+    img = mcu_build.build_image(firmware_params(scn, "akf-radio-tobit"), cache=cache)
+    ag = compare(scn, "akf-radio-tobit", vec, run_on_s51(img, vec))
+    assert {"aid_c_out", "aid_ru"} <= set(ag.command_err) and ag.ok, ag.summary()
+
+
 def test_params_of_the_calibrated_keys():
     """mcu/params.py switches the C port on from the scenario's keys, and off for paper (its image unchanged)."""
     from wingguard.firmware.aids import lag_decay

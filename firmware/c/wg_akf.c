@@ -89,8 +89,8 @@ static __code const float VK[NK] = {
 #if WG_CALIB || WG_JUMP
 /* the calibrated inputs' constants (docs/akf.md section 10.4): sources only, so past register 63 */
 static __code const float VK2[] = {
-    WG_ZOH_DT, WG_DECAY_K, 12.0f, 6.0f, 0.5f, 1.0f, WG_WHEEL_TAU, WG_T_PER_TAU, 0.001f, WG_JUMP_K, WG_SV,
-    WG_R_U, WG_POS_VAR, 0.0f,
+    WG_ZOH_DT, WG_DECAY_K, 12.0f, 6.0f, 0.5f, 1.0f, WG_INV_WHEEL_TAU, WG_T_PER_TAU, 0.001f, WG_JUMP_K, WG_SV,
+    WG_R_U, WG_POS_VAR, 0.0f, WG_INV_T,
 };
 #endif
 struct vregs {
@@ -124,7 +124,7 @@ static WG_XDATA struct vregs V;
 #define K6 K2(3)
 #define K05 K2(4)
 #define K1 K2(5)
-#define KTAU K2(6)
+#define KITAU K2(6)
 #define KTT K2(7)
 #define KMS K2(8)
 #define KJUMP K2(9)
@@ -132,6 +132,7 @@ static WG_XDATA struct vregs V;
 #define KRU K2(11)
 #define KPV K2(12)
 #define KZERO K2(13)
+#define KIT K2(14)
 #define ZE RG(z.e)
 #define ZW RG(z.w)
 #define ZAN RG(z.an)
@@ -295,6 +296,10 @@ static __code const uint8_t DECAY[] = {
 static void decay(int16_t ms)
 {
     float d = 0.0f;
+    if (ms == WG_T_MS) {  /* one period, the common span (frames a period apart): the constant */
+        V.t[RT1] = V.k2[0];
+        return;
+    }
     if (ms < WG_DECAY_MS) {
         d = 1.0f;
         if (ms > 0) {
@@ -318,22 +323,27 @@ static uint8_t carry(int16_t span)
         span -= WG_T_MS;
         n++;
     }
-    decay(span);
-    VM(ZREST);
-    return n;
+    if (span) {  /* else e D(0) = e */
+        decay(span);
+        VM(ZREST);
+    } else {
+        V.t[RT1] = 1.0f;
+    }
+    return n;  /* RT1: D(rest) */
 }
 
 /* observe: e <- carry(e, dt) + a_c T (a_c T alone on the first frame); w = wrap(theta - heading) / dt */
 static __code const uint8_t ZFIRST[] = {MUL(ZE, SLA, KT)};
 static __code const uint8_t ZOBS[] = {MUL(RT1, SLA, KT), ADD(ZE, RT0, RT1), SUB(RT1, SLH, ZH)};
 static __code const uint8_t ZTURN[] = {MUL(RT2, RT2, KMS), DIV(ZW, RT1, RT2)};
+static __code const uint8_t ZTURN_T[] = {MUL(ZW, RT1, KIT)};
 /* at(age): e_now = carry(e, age) (RT0); dv = n cmd T - (e_now - e); a_now = e_now / tau;
  * e_end = (e_now D(to) + cmd T) D(T - to), to = (n + 1) T - age; a_mean = (cmd T - (e_end - e_now)) / T */
 static __code const uint8_t ZAT1[] = {
     MUL(RT4, RT4, ZCMD), MUL(RT4, RT4, KT), SUB(RT5, RT0, ZE), SUB(ZDV, RT4, RT5),
-    MUL(RT6, RT0, RT1), MUL(RT7, ZCMD, KT), ADD(RT6, RT6, RT7), DIV(ZAN, RT0, KTAU),
+    MUL(RT6, RT0, RT1), MUL(RT7, ZCMD, KT), ADD(RT6, RT6, RT7), MUL(ZAN, RT0, KITAU),
 };
-static __code const uint8_t ZAT2[] = {MUL(RT6, RT6, RT1), SUB(RT6, RT6, RT0), SUB(RT6, RT7, RT6), DIV(ZAM, RT6, KT)};
+static __code const uint8_t ZAT2[] = {MUL(RT6, RT6, ZAM), SUB(RT6, RT6, RT0), SUB(RT6, RT7, RT6), MUL(ZAM, RT6, KIT)};
 
 static int16_t ms16(int32_t ms)
 {
@@ -357,11 +367,10 @@ static __code const uint8_t AID1[] = {
 static __code const uint8_t AID2[] = {
     MUL(RT1, RT7, SCL), MUL(RT2, SOS, SCW), SUB(RT6, RT1, RT2),
     MUL(RT1, RT7, SSL), MUL(RT2, SOS, SSW), SUB(RT5, RT1, RT2),
-    ADD(RT4, KZERO, KZERO), ADD(RT3, KRU, KZERO),
 };
-static __code const uint8_t AIDGEO[] = {  /* r_aid > 1 */
-    MUL(RT1, RT5, RT5), DIV(RT4, RT1, SRA),
-    MUL(RT1, KPV, RT5), MUL(RT1, RT1, RT5), MUL(RT2, SRA, SRA), DIV(RT1, RT1, RT2), ADD(RT3, KRU, RT1),
+static __code const uint8_t AIDGEO[] = {  /* r_aid > 1: one division, 1/r in RT2 */
+    DIV(RT2, K1, SRA), MUL(RT1, RT5, RT5), MUL(RT4, RT1, RT2),
+    MUL(RT1, KPV, RT5), MUL(RT1, RT1, RT5), MUL(RT2, RT2, RT2), MUL(RT1, RT1, RT2), ADD(RT3, KRU, RT1),
 };
 static __code const uint8_t AID3[] = {
 #if WG_SPLIT
@@ -386,7 +395,6 @@ static __code const uint8_t LOS[] = {
     MUL(RT2, SLS, SSH), MUL(RT2, RT2, SAGE), ADD(RT2, SLY, RT2), SUB(RT2, RT2, SY),
     MUL(RT3, RT1, RT1), MUL(RT4, RT2, RT2), ADD(RT3, RT3, RT4),
 };
-static __code const uint8_t ZCOPY[] = {ADD(RT0, ZE, KZERO)};
 
 uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
 {
@@ -411,13 +419,15 @@ uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
             VM(ZFIRST);
         } else {
             int16_t dt = ms16((int32_t)(wg_in.leader_ms - V.z.t_ms));
-            VM(ZCOPY);
+            V.t[RT0] = V.z.e;
             carry(dt);
             VM(ZOBS);
             V.t[RT1] = wg_wrap(V.t[RT1]);
             V.t[RT2] = (float)dt;
             V.z.w = 0.0f;
-            if (dt > 0 && dt <= WG_TURN_GAP_MS)
+            if (dt == WG_T_MS)  /* a period apart, the common gap: times 1/T */
+                VM(ZTURN_T);
+            else if (dt > 0 && dt <= WG_TURN_GAP_MS)
                 VM(ZTURN);
         }
         V.z.valid = 1;
@@ -431,15 +441,13 @@ uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
     {
         int16_t a = ms16(age_ms), to;
         uint8_t n;
-        VM(ZCOPY);
+        V.t[RT0] = V.z.e;
         n = carry(a);
+        V.z.am = V.t[RT1];  /* D(rest), rest = a - n T: also D(T - to), the second factor of e_end */
         V.t[RT4] = (float)n;
-        to = (int16_t)(n + 1) * WG_T_MS - a;
-        if (to < 0)
-            to = 0;
+        to = (int16_t)(n + 1) * WG_T_MS - a;  /* = T - rest (at most 5 steps: fresh, a <= 500 ms) */
         decay(to);
         VM(ZAT1);
-        decay(WG_T_MS - to);
         VM(ZAT2);
     }
 #endif
@@ -451,8 +459,12 @@ uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
     V.s.cw = cosf(V.t[RT2]);
     V.s.sw = sinf(V.t[RT2]);
     VM(AID2);
-    if (V.s.ra > 1.0f)
+    if (V.s.ra > 1.0f) {
         VM(AIDGEO);
+    } else {
+        V.t[RT4] = 0.0f;        /* geo */
+        V.t[RT3] = V.k2[11];    /* R_u = speed_var */
+    }
     VM(AID3);
     wg_out.aid_zu = V.t[RT6];
     wg_out.aid_c = V.t[RT0];
@@ -477,7 +489,7 @@ stale:
 static __code const uint8_t OWN1[] = {SUB(RT1, SXTOF, KTT), MUL(RT1, RT1, K05)};
 static __code const uint8_t OWN2[] = {
     ADD(RT0, SVL, SVR), MUL(RT0, K05, RT0), SUB(RT1, K1, RT1), SUB(RT2, RT0, SVREAD), MUL(RT2, RT2, RT1),
-    SUB(RT3, SVREAD, SOS), ADD(RT2, RT3, RT2), DIV(RT2, RT2, KT),
+    SUB(RT3, SVREAD, SOS), ADD(RT2, RT3, RT2), MUL(RT2, RT2, KIT),
 };
 static __code const uint8_t OWN3[] = {SUB(RT3, SOA, RT2), MUL(RT3, RT3, SCW), ADD(FC, FC, RT3)};
 

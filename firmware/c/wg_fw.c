@@ -173,10 +173,6 @@ uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile
         wg_in.flags |= WG_IN_Z;
     wg_in.z = z;
     wg_on_echo();    /* update, guard, autopilot, mixing */
-#if WG_OWN_MEAN && WG_USE_INPUT
-    if (wg_out.valid)  /* the c the filter holds over the coming period: the own mean under the new targets */
-        wg_own_mean(own_read, own_x);
-#endif
     cmd_l = wg_out.vl;
     cmd_r = wg_out.vr;
     return 1;
@@ -190,6 +186,12 @@ void wg_fw_background(void)
         WG_PHASE(WG_PH_PREDICT);
         return;
     }
+#if WG_OWN_MEAN && WG_USE_INPUT
+    /* the c the filter holds over the coming period: the own mean under the targets the last cycle set
+     * (firmware.wingman sets it after the command; here off the echo -> duties path, before the prediction) */
+    if (wg_out.valid)
+        wg_own_mean(own_read, own_x);
+#endif
     wg_background();
     t_ms += WG_T_MS;
 }

@@ -64,7 +64,7 @@
 #define WG_DECAY_K -0.0033333334f
 #define WG_DECAY_MS 600
 #define WG_TURN_GAP_MS 500
-#define WG_WHEEL_TAU 0.15f
+#define WG_INV_T 10.0f
 #define WG_T_PER_TAU 0.6666667f
 #define WG_POS_VAR 0.5f
 #define WG_GUARD_ENABLED 1

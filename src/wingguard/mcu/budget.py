@@ -343,9 +343,12 @@ def measure_firmware_budget(scn: Scenario, filter_name: str = "akf-radio", seed:
                      _wrap16(round(cr))))
     ahead_s = int(img.params.defines["WG_AHEAD_MS"]) / 1000.0
     clipped = 0
-    for k, e in enumerate(echoes):  # echoes after the compute-ahead point are not scripted: clip them to it
-        if e is not None and e / sysclk > ahead_s - 4e-4:
-            echoes[k] = round((ahead_s - 4e-4) * sysclk)
+    # echoes after the compute-ahead point are not scripted: clip them to 1.5 ms before it (a cycle can start up
+    # to ~1 ms after its tick, when the idle loop's last parse completes a frame, CRC included, across the tick;
+    # the point is then that much nearer the trigger: with 0.4 ms the calibrated image's cycle 1 raced it)
+    for k, e in enumerate(echoes):
+        if e is not None and e / sysclk > ahead_s - 1.5e-3:
+            echoes[k] = round((ahead_s - 1.5e-3) * sysclk)
             clipped += 1
     uart = _uart_load(vec, baud, len(vec))
     first = run_firmware(img, echoes, mbox=mbox, uart=uart)

@@ -261,7 +261,7 @@ def _calibrated_defines(scn: Scenario, f, T_ms: int) -> dict[str, str]:
         "WG_DECAY_K": _f32(-0.5 / (1000.0 * rb.wheel_tau)),
         "WG_DECAY_MS": str(_ms_ge(4.0 * rb.wheel_tau)),
         "WG_TURN_GAP_MS": str(_ms_gt(0.5)),  # LeaderZOH.turn_gap
-        "WG_WHEEL_TAU": _f32(rb.wheel_tau),
+        "WG_INV_T": _f32(1.0 / scn.period),
         "WG_T_PER_TAU": _f32(scn.period / rb.wheel_tau),
         "WG_POS_VAR": _f32(scn.radio.position_noise_std ** 2 + rb.position_noise_std ** 2),
     }
