@@ -171,6 +171,34 @@ static WG_XDATA struct vregs V;
 #define MUL(d, a, b) 0x80 | (d), (a), (b)
 #define DIV(d, a, b) 0xC0 | (d), (a), (b)
 
+#if WG_CALIB && defined(__SDCC)
+/* the calibrated image runs ~150 instructions a cycle on the echo -> duties path: its machine keeps its
+ * operands, pc and count in internal RAM (direct addressing, nothing to save around the float calls;
+ * 12 B static) instead of the --stack-auto frame. The same routines on the same operands: the same bits. */
+static __data float vm_a, vm_b;
+static __data uint8_t vm_op, vm_n;
+static const __code uint8_t *__data vm_pc;
+static void vm(const __code uint8_t *pc, uint8_t n)
+{
+    vm_pc = pc;
+    vm_n = n;
+    do {
+        vm_op = vm_pc[0];
+        vm_a = VR[vm_pc[1]];
+        vm_b = VR[vm_pc[2]];
+        vm_pc += 3;
+        if (vm_op < 0x40)
+            vm_a = vm_a + vm_b;
+        else if (vm_op < 0x80)
+            vm_a = vm_a - vm_b;
+        else if (vm_op < 0xC0)
+            vm_a = vm_a * vm_b;
+        else
+            vm_a = vm_a / vm_b;
+        VR[vm_op & 0x3F] = vm_a;
+    } while (--vm_n);
+}
+#else
 static void vm(const __code uint8_t *pc, uint8_t n)
 {
     float a, b;
@@ -191,6 +219,7 @@ static void vm(const __code uint8_t *pc, uint8_t n)
         VR[op & 0x3F] = a;
     } while (--n);
 }
+#endif
 #define VM(prog) vm(prog, sizeof(prog) / 3)
 
 /* a0 b0 + a1 b1 + a2 b2, left to right */
