@@ -90,13 +90,18 @@ def test_the_convoy_golden_covers_what_it_says():
     assert all(s["evasions"] for s in chains if s["guard"]) and all(s["breaches"] for s in chains if not s["guard"])
 
 
-@pytest.mark.parametrize("name", CONVOY_SUBSET)
-def test_chain_runs_are_byte_identical_to_the_convoy_golden(name):
-    _, scenario, seed, guard, over, branches = CONVOY_JOBS[name]
-    entry = CONVOY["runs"][name]
-    got = golden_mod.record_one(scenario, seed, guard, CONVOY["duration"], over, branches)
+def _rerun_matches(golden: dict, jobs: dict, name: str) -> None:
+    """Re-run job ``name`` and compare its summary bytes and time series digest with the golden's entry."""
+    _, scenario, seed, guard, over, branches = jobs[name]
+    entry = golden["runs"][name]
+    got = golden_mod.record_one(scenario, seed, guard, golden["duration"], over, branches)
     assert golden_mod.summary_text(got["summary"]) == golden_mod.summary_text(entry["summary"])
     assert got["timeseries_sha256"] == entry["timeseries_sha256"]
+
+
+@pytest.mark.parametrize("name", CONVOY_SUBSET)
+def test_chain_runs_are_byte_identical_to_the_convoy_golden(name):
+    _rerun_matches(CONVOY, CONVOY_JOBS, name)
 
 
 FEATURES = json.loads(golden_mod.FEATURE_GOLDEN.read_text())
@@ -120,15 +125,11 @@ def test_the_features_golden_covers_what_it_says():
     assert any(e["summary"]["breaches"] for k, e in runs.items() if k.endswith("-noguard"))
 
 
-# one of each feature, guard on and off alternately (all 48: record_golden.py --set features --check, ~8 s)
+# one of each feature, guard on and off alternately (all 52: record_golden.py --set features --check, ~8 s)
 FEATURE_SUBSET = [f"paper-{name}-{i % 2}-{'guard' if i % 3 else 'noguard'}"
                   for i, name in enumerate(golden_mod.FEATURE_VARIANTS)]
 
 
 @pytest.mark.parametrize("name", FEATURE_SUBSET)
 def test_feature_runs_are_byte_identical_to_the_features_golden(name):
-    _, scenario, seed, guard, over, branches = FEATURE_JOBS[name]
-    entry = FEATURES["runs"][name]
-    got = golden_mod.record_one(scenario, seed, guard, FEATURES["duration"], over, branches)
-    assert golden_mod.summary_text(got["summary"]) == golden_mod.summary_text(entry["summary"])
-    assert got["timeseries_sha256"] == entry["timeseries_sha256"]
+    _rerun_matches(FEATURES, FEATURE_JOBS, name)
