@@ -325,6 +325,21 @@ def test_cli_budget_and_check(tmp_path, capsys, monkeypatch):
     assert main(["mcu-budget", "paper", "--cycles", "2"]) == 2
 
 
+@needs_tools
+def test_the_flight_budget_of_paper_runs_past_its_old_harness_race(tmp_path, monkeypatch):
+    """'wingguard mcu-budget paper' (its flight budget: 60 cycles, UART saturated) stopped at cycle 50 with
+    "firmware mark 0x23 ... expected ECHO": a scripted echo ended 0.4 ms before the compute-ahead point while
+    the cycle had started ~1 ms late. The echoes are clipped 1.5 ms before it now; 52 cycles (~1 min of s51)."""
+    from wingguard.mcu.budget import measure_firmware_budget
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    scn = load_scenario("paper")
+    b = measure_firmware_budget(scn, scn.filter.name, 0, 52, baud=scn.radio.baud, model="large-stack-auto")
+    assert b.cycles == 52 and b.echo_cycles + b.noecho_cycles <= 52 and b.echo_cycles > 40
+    assert b.frames_ok > 1000  # the saturated line: ~25 leader frames a cycle were parsed
+    assert b.rows and all(r["cip_clk_max"] > 0 for r in b.rows.values())
+
+
 # -- the flight firmware: I/O contract, parser, drivers and faults ---------------------------------
 
 import binascii
