@@ -131,3 +131,25 @@ def test_campaign_cli_writes_report_and_refuses_bad_input(tmp_path, capsys):
     assert main(["campaign", "--runs", "2", "--filters", "nope", "--out", str(tmp_path / "f")]) == 2
     assert main(["campaign", "--runs", "3", "--out", str(out), "--sweep", "guard.r_warn=11"]) == 2
     assert "another scenario, sweep or filter list" in capsys.readouterr().err
+
+
+def test_campaign_on_an_existing_scheduler_and_refusals_that_leave_nothing(tmp_path, capsys):
+    """--scheduler: a reachable Dask scheduler runs the campaign; a malformed address is a usage error, and an
+    unreachable one is refused before the output directory is made (it used to leave campaign.json behind)."""
+    from dask.distributed import LocalCluster
+
+    from wingguard.cli import main
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp://", host="127.0.0.1",
+                      dashboard_address=":0") as cluster:
+        out = tmp_path / "c"
+        assert main(["campaign", "bench", "--runs", "2", "--scheduler", cluster.scheduler_address,
+                     "--out", str(out)]) == 0
+        assert (out / "summary.json").exists()
+    capsys.readouterr()
+    assert main(["campaign", "bench", "--runs", "2", "--scheduler", "nonsense", "--out", str(tmp_path / "d")]) == 2
+    assert "tcp://HOST:PORT" in capsys.readouterr().err
+    assert main(["campaign", "bench", "--runs", "2", "--scheduler", "tcp://127.0.0.1:1",
+                 "--out", str(tmp_path / "e")]) == 2
+    assert "cannot connect" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists() and not (tmp_path / "e").exists()

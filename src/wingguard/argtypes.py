@@ -45,6 +45,19 @@ def int_range(lo: int, hi: int):
 SEED = int_range(0, 2**63 - 1)  # the HIL hello carries the seed as int64
 
 
+def scheduler_address(text: str) -> str:
+    """A Dask scheduler's address: [tcp:// | tls://]HOST:PORT, the port in 1..65535."""
+    rest = text
+    for scheme in ("tcp://", "tls://"):
+        if text.startswith(scheme):
+            rest = text[len(scheme):]
+            break
+    host, sep, port = rest.rpartition(":")
+    if not (sep and host and "/" not in host and port.isdigit() and 1 <= int(port) <= 65535):
+        raise argparse.ArgumentTypeError(f"expected tcp://HOST:PORT (a Dask scheduler), got {text[:60]!r}")
+    return text
+
+
 def branch_point(text: str) -> tuple[int, int]:
     """``CYCLE:SEED`` of ``wingguard run --branch``: both integers >= 0."""
     cycle, sep, seed = text.partition(":")

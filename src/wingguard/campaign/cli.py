@@ -8,7 +8,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from ..argtypes import RUNS, SEED, WORKERS, int_range
+from ..argtypes import RUNS, SEED, WORKERS, int_range, scheduler_address
 from ..config import load_scenario
 from ..errors import UsageError
 from .search.robustness import SCORES
@@ -24,10 +24,11 @@ def _cmd_campaign(args) -> int:
     from .store import ResultStore
 
     from ..sim.output import safe_name
-    from .runner import check_campaign_out
+    from .runner import check_campaign_out, check_scheduler
     from .spec import build_points
 
     scn = load_scenario(args.scenario)
+    check_scheduler(args.scheduler)
     if args.importance and args.splitting:
         raise UsageError("--importance and --splitting are two estimators; choose one")
     if args.score != "margin" and not args.splitting:
@@ -168,11 +169,13 @@ def _cmd_splitting(args, scn) -> int:
 
 def _cmd_falsify(args) -> int:
     from ..sim.runner import run_closed_loop
+    from .runner import check_scheduler
     from .search.falsify import falsify
 
     scn = load_scenario(args.scenario)
     if args.budget < 1:
         raise UsageError(f"--budget must be at least 1, got {args.budget}")
+    check_scheduler(args.scheduler)
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers must be at least 1, got {args.workers}")
     if args.popsize is not None and args.popsize < 2:
@@ -223,7 +226,8 @@ def add_commands(sub) -> None:
     c.add_argument("scenario", nargs="?", default="paper", help="shipped name or TOML path (default: paper)")
     c.add_argument("--runs", type=RUNS, required=True, help="seeds per point and filter (each run twice)")
     c.add_argument("--workers", type=WORKERS, help="local Dask workers (default: the core count)")
-    c.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="use an existing Dask scheduler")
+    c.add_argument("--scheduler", type=scheduler_address, metavar="tcp://HOST:PORT",
+                   help="use an existing Dask scheduler")
     c.add_argument("--out", metavar="DIR", help="results directory (default campaigns/<scenario>-<runs>/): new, "
                    "empty, or an earlier campaign's, which is resumed")
     c.add_argument("--sweep", action="append", metavar="KEY=V1,V2,...",
@@ -264,7 +268,8 @@ def add_commands(sub) -> None:
     f.add_argument("--out", metavar="DIR", help="output directory (default campaigns/<scenario>-falsify-s<seed>/)")
     f.add_argument("--filter", metavar="NAME", help="estimator in the loop (default: the scenario's)")
     f.add_argument("--workers", type=int, help="local Dask workers (default: the core count)")
-    f.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="use an existing Dask scheduler")
+    f.add_argument("--scheduler", type=scheduler_address, metavar="tcp://HOST:PORT",
+                   help="use an existing Dask scheduler")
     f.add_argument("--popsize", type=int, help="CMA-ES population (default 4 + 3 ln d)")
     f.add_argument("--init", type=int, default=INIT,
                    help=f"points of the initial Sobol design, each with its own run seed (default {INIT}; 0 = none)")

@@ -49,7 +49,7 @@ def dask_client(workers: int, scheduler: str | None):
     if scheduler:
         try:
             client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError) as exc:
+        except (OSError, TimeoutError, ValueError) as exc:
             raise UsageError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
         try:
             yield client
@@ -64,6 +64,14 @@ def dask_client(workers: int, scheduler: str | None):
     finally:
         client.close()
         cluster.close()
+
+
+def check_scheduler(scheduler: str | None) -> None:
+    """Connect to ``--scheduler`` once and let go, before any output directory is made (a scheduler that
+    cannot be reached left an empty campaign behind)."""
+    if scheduler:
+        with dask_client(1, scheduler):
+            pass
 
 
 def check_campaign_out(out: Path) -> Path:
