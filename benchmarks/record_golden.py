@@ -102,13 +102,10 @@ FEATURE_VARIANTS = {
     "calibrated": {"filter.leader_accel": "zoh-turn", "filter.input_split": True, "filter.speed_var_model": "bearing",
                    "filter.speed_var": 0.001, "filter.censor": True, "filter.own_accel": "period-mean",
                    "filter.input_jump": 2.0, "filter.radio_s_min": 0.02, "filter.radio_q_max": 2.0},
-    # docs/akf.md section 14: the calibrated keys and the three closed-loop ones
-    "closed-loop": {"filter.leader_accel": "zoh-turn", "filter.input_split": True,
-                    "filter.speed_var_model": "bearing", "filter.speed_var": 0.001, "filter.censor": True,
-                    "filter.own_accel": "period-mean", "filter.input_jump": 2.0, "filter.radio_s_min": 0.02,
-                    "filter.radio_q_max": 2.0, "filter.zoh_pre_step": True, "filter.own_input_noise": True,
-                    "filter.own_output_noise": "cross"},
 }
+# docs/akf.md section 14: the calibrated keys and the three closed-loop ones
+FEATURE_VARIANTS["closed-loop"] = {**FEATURE_VARIANTS["calibrated"], "filter.zoh_pre_step": True,
+                                   "filter.own_input_noise": True, "filter.own_output_noise": "cross"}
 FEATURE_GOLDEN = ROOT / "tests" / "golden" / "features_summaries.json"
 
 

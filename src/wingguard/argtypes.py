@@ -82,6 +82,21 @@ def nonneg_float(text: str) -> float:
     return v
 
 
+def refuse_chain(scn, wingmen: int | None, why: str) -> None:
+    """Refuse a chain (``--wingmen`` N > 1, or a scenario with formation.wingmen > 1) for a one-wingman backend.
+
+    ``why`` says what the command reaches (e.g. "hil reaches one firmware over one link"); the message names
+    the flag or the scenario key the chain came from.
+    """
+    if wingmen in (None, 1) and scn.formation.wingmen == 1:
+        return
+    from .errors import UsageError
+
+    what = (f"--wingmen {wingmen}" if wingmen is not None else
+            f"scenario '{scn.name}': formation.wingmen = {scn.formation.wingmen}")
+    raise UsageError(f"{what}: {why}; a chain of wingmen runs in process only ('wingguard run --wingmen N')")
+
+
 def check_duration(scn, duration: float | None, what: str = "--duration") -> None:
     """Refuse a duration override the scenario's own limits reject (period, cycle count), in one line."""
     if duration is None:

@@ -15,7 +15,7 @@ from pathlib import Path
 from . import __version__
 from .config import ScenarioError, list_scenarios, load_scenario
 from .argtypes import RUNS, SEED, WORKERS, branch_point, check_duration, finite_float, int_range, positive_float  # noqa: F401 (re-exported)
-from .errors import UsageError, probe_writable
+from .errors import UsageError
 
 __all__ = ["main", "UsageError"]
 
@@ -38,53 +38,17 @@ def _progress(total: int, desc: str):
     return Progress(total, desc)
 
 
-def _check_out_file(path: str, flag: str, kind: str, json_keys: frozenset = frozenset({"scenario", "runs", "filters"})
-                    ) -> Path:
-    """An output file: its directory must exist and be writable; an existing file is replaced only if it is
-    one we could have written (``kind``: "json" with ``json_keys`` among its keys, "hex" an Intel HEX file, or
-    "png" a PNG that matplotlib wrote), so no user file is lost."""
-    p = Path(path)
-    if p.name in ("", ".", ".."):
-        raise UsageError(f"{flag} {path}: expected a file name")
-    parent = p.parent.resolve()
-    if not parent.is_dir():
-        raise UsageError(f"{flag} {path}: directory {parent} does not exist")
-    probe_writable(parent, f"{flag} {path}")
-    if os.path.lexists(p):
-        if p.is_dir() or not p.is_file():
-            raise UsageError(f"{flag} {path}: exists and is not a regular file")
-        ours = False
-        try:
-            if kind == "json":
-                doc = json.loads(p.read_text(encoding="utf-8"))
-                ours = isinstance(doc, dict) and json_keys <= doc.keys()
-            elif kind == "hex":  # an image (Intel HEX records only, ending in the end-of-file record)
-                lines = p.read_text(encoding="ascii").split()
-                ours = bool(lines) and lines[-1].upper() == ":00000001FF" and all(
-                    ln.startswith(":") and len(ln) >= 11 and all(c in "0123456789abcdefABCDEF" for c in ln[1:])
-                    for ln in lines)
-            else:
-                with p.open("rb") as fh:
-                    head = fh.read(4096)
-                ours = head.startswith(b"\x89PNG\r\n\x1a\n") and b"Matplotlib" in head  # its tEXt Software chunk
-        except (OSError, ValueError):
-            ours = False
-        if not ours:
-            raise UsageError(f"{flag} {path}: exists and is not a {kind.upper()} file wingguard wrote; "
-                             "refusing to overwrite it")
-    return p
-
-
 def _cmd_filters(args) -> int:
     from .estimation.registry import ABLATION_ROWS
     from .report.filters import MAIN_ROWS, ROW_LABELS, run_filter_benchmark
     from .report.tables import fmt_ci, format_table
+    from .sim.output import check_out_file
 
     scn = load_scenario(args.scenario)
     if args.json:
-        _check_out_file(args.json, "--json", "json")
+        check_out_file(args.json, "--json", "json")
     if args.plot:
-        _check_out_file(args.plot, "--plot", "png")
+        check_out_file(args.plot, "--plot", "png")
     replay = None
     if args.replay:
         from .sim.streams import load_stream

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..argtypes import SEED
+from ..argtypes import SEED, refuse_chain
 from ..config import load_scenario
 from ..errors import UsageError
 from ..types import Mode
@@ -87,12 +87,8 @@ def _setup(args, role: str):
         raise UsageError(f"{args.board}: role = {board.role!r}, but 'wingguard {'fly' if role == 'wingman' else 'lead'}' "
                          f"needs a {role} board")
     scn = load_scenario(args.scenario).with_overrides(**{"robot.wheel_base": board.encoders.wheel_base})
-    if role == "wingman" and scn.formation.wingmen > 1:
-        # a board in a chain would broadcast its own state for its follower; the board's XBee port only
-        # receives, and the mock rig simulates the leader and this one wingman
-        raise UsageError(f"scenario '{scn.name}': formation.wingmen = {scn.formation.wingmen}: 'wingguard fly' "
-                         "flies the board as the one wingman behind the leader; a chain of wingmen runs in "
-                         "process only ('wingguard run --wingmen N')")
+    if role == "wingman":  # in a chain it would broadcast for its follower: the board's XBee port only receives
+        refuse_chain(scn, None, "'wingguard fly' flies the board as the one wingman behind the leader")
     if args.duration is not None and not args.duration >= scn.period:
         raise UsageError(f"--duration must be at least one period ({scn.period:g} s), got {args.duration:g}")
     factory, why = real_factory()

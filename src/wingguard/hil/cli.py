@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..argtypes import SEED, check_duration, int_range, nonneg_float, positive_float
+from ..argtypes import SEED, check_duration, int_range, nonneg_float, positive_float, refuse_chain
 from ..config import load_scenario
 from ..errors import UsageError
 from ..report.tables import run_summary_rows
@@ -137,11 +137,7 @@ def _cmd_hil(args) -> int:
     from .transport import LinkClosed, connect_tcp, open_pty_pair, open_serial
 
     scn = load_scenario(args.scenario)
-    if args.wingmen not in (None, 1) or scn.formation.wingmen > 1:
-        what = (f"--wingmen {args.wingmen}" if args.wingmen is not None else
-                f"scenario '{scn.name}': formation.wingmen = {scn.formation.wingmen}")
-        raise UsageError(f"{what}: hil reaches one firmware over one link; a chain of wingmen runs "
-                         "in process only ('wingguard run --wingmen N')")
+    refuse_chain(scn, args.wingmen, "hil reaches one firmware over one link")
     _positive("--duration", args.duration)
     _positive("--timeout", args.timeout)
     _positive("--baud", args.baud)

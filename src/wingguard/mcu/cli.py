@@ -78,9 +78,9 @@ def _cmd_budget(args) -> int:
     if args.sample < 0:
         raise UsageError(f"--sample must not be negative, got {args.sample}")
     if args.json:  # checked before minutes of s51: the directory exists, no user file is replaced
-        from ..cli import _check_out_file
+        from ..sim.output import check_out_file
 
-        _check_out_file(args.json, "--json", "json", frozenset({"scenario", "filter_name", "rows", "clock_hz"}))
+        check_out_file(args.json, "--json", "json", frozenset({"scenario", "filter_name", "rows", "clock_hz"}))
     from .budget import format_firmware_budget, measure_firmware_budget
 
     if args.flight_cycles != 0 and args.flight_cycles < 8:
@@ -109,12 +109,12 @@ def _cmd_image(args) -> int:
 
     sysclk, xtal = parse_clock(args.clock)
     scn = load_scenario(args.scenario)
-    from ..cli import _check_out_file
+    from ..sim.output import check_out_file
 
     out = Path(args.out)
     if out.suffix.lower() not in (".hex", ".ihx"):
         raise UsageError(f"--out {args.out}: expected a .hex (Intel HEX) file name")
-    _check_out_file(args.out, "--out", "hex")  # the directory exists and is writable; no user file replaced
+    check_out_file(args.out, "--out", "hex")  # the directory exists and is writable; no user file replaced
     _, _, err = baud_setting(sysclk, scn.radio.baud)
     if abs(err) > BAUD_TOLERANCE:
         raise UsageError(f"radio.baud {scn.radio.baud} at --clock {args.clock}: the nearest UART rate is "

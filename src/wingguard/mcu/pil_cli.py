@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from ..argtypes import SEED, check_duration, int_range, positive_float
+from ..argtypes import SEED, check_duration, int_range, positive_float, refuse_chain
 from ..config import load_scenario
 from ..errors import UsageError
 
@@ -54,11 +54,7 @@ def _cmd_pil(args) -> int:
     from .pil_s51 import s51_path
 
     scn = load_scenario(args.scenario)
-    if args.wingmen not in (None, 1) or scn.formation.wingmen > 1:  # before s51 is looked for or anything built
-        what = (f"--wingmen {args.wingmen}" if args.wingmen is not None else
-                f"scenario '{scn.name}': formation.wingmen = {scn.formation.wingmen}")
-        raise UsageError(f"{what}: pil flies the 8051 image as one wingman behind the leader; a chain of wingmen "
-                         "runs in process only ('wingguard run --wingmen N')")
+    refuse_chain(scn, args.wingmen, "pil flies the 8051 image as one wingman behind the leader")  # before s51
     if args.duration is not None and not args.duration >= scn.period:
         raise UsageError(f"--duration must be at least one period ({scn.period:g} s), got {args.duration:g}")
     if args.profile_every < 0:

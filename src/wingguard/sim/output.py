@@ -126,6 +126,43 @@ def check_out_dir(out: Path, flag: str = "--out") -> Path:
     return res
 
 
+def check_out_file(path: str, flag: str, kind: str, json_keys: frozenset = frozenset({"scenario", "runs", "filters"})
+                    ) -> Path:
+    """An output file: its directory must exist and be writable; an existing file is replaced only if it is
+    one we could have written (``kind``: "json" with ``json_keys`` among its keys, "hex" an Intel HEX file, or
+    "png" a PNG that matplotlib wrote), so no user file is lost."""
+    p = Path(path)
+    if p.name in ("", ".", ".."):
+        raise UsageError(f"{flag} {path}: expected a file name")
+    parent = p.parent.resolve()
+    if not parent.is_dir():
+        raise UsageError(f"{flag} {path}: directory {parent} does not exist")
+    probe_writable(parent, f"{flag} {path}")
+    if os.path.lexists(p):
+        if p.is_dir() or not p.is_file():
+            raise UsageError(f"{flag} {path}: exists and is not a regular file")
+        ours = False
+        try:
+            if kind == "json":
+                doc = json.loads(p.read_text(encoding="utf-8"))
+                ours = isinstance(doc, dict) and json_keys <= doc.keys()
+            elif kind == "hex":  # an image (Intel HEX records only, ending in the end-of-file record)
+                lines = p.read_text(encoding="ascii").split()
+                ours = bool(lines) and lines[-1].upper() == ":00000001FF" and all(
+                    ln.startswith(":") and len(ln) >= 11 and all(c in "0123456789abcdefABCDEF" for c in ln[1:])
+                    for ln in lines)
+            else:
+                with p.open("rb") as fh:
+                    head = fh.read(4096)
+                ours = head.startswith(b"\x89PNG\r\n\x1a\n") and b"Matplotlib" in head  # its tEXt Software chunk
+        except (OSError, ValueError):
+            ours = False
+        if not ours:
+            raise UsageError(f"{flag} {path}: exists and is not a {kind.upper()} file wingguard wrote; "
+                             "refusing to overwrite it")
+    return p
+
+
 def write_timeseries(path: Path, data: dict) -> None:
     """CSV, one row per cycle, empty cells for missing values; ``mode_name`` spells ``mode`` out."""
     n = len(data["t"])

@@ -230,18 +230,15 @@ class World:
         t_p, r_p = self._last_ping[i - 1]  # the predecessor's last ping and its range to its own predecessor
         if not math.isfinite(t_p):
             return echo
-        agents, robot_t, t = self.agents, self._robot_t, self.t
-        if i > 2 and robot_t[i - 2] < t:  # _sync(i - 2), inline (the leader, agent 0, is always up to now)
-            agents[i - 2].advance(t - robot_t[i - 2])
-            robot_t[i - 2] = t
-        ahead, me = agents[i - 2], agents[i]
+        self._sync(i - 2)
+        ahead, me = self.agents[i - 2], self.agents[i]
         dx, dy = ahead.x - me.x, ahead.y - me.y
         d = math.hypot(dx, dy)  # m, from the reflecting agent back to this ranger
         off = (math.atan2(dy, dx) - me.theta + math.pi) % (2.0 * math.pi) - math.pi
         half_cone, reach, timeout = self._xtalk_limits
         if abs(off) > half_cone or r_p + d > reach:
             return echo
-        arrival = t_p + (r_p + d) / sensor.speed_of_sound - t  # s after this trigger
+        arrival = t_p + (r_p + d) / sensor.speed_of_sound - self.t  # s after this trigger
         window = timeout if echo.ticks is None else echo.echo_time
         if not 0.0 < arrival < window:
             return echo
