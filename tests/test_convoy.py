@@ -157,3 +157,80 @@ def test_a_wingman_does_not_start_its_track_on_the_predecessors_ping():
     r_hat, r_true = rec.chain[3].data["r_hat"], rec.chain[3].data["r_true"]
     ok = np.isfinite(r_hat)
     assert np.max(np.abs(r_hat[ok] - r_true[ok])) < 2.0  # never locked on the 4-5 m early echo
+
+
+def test_a_chains_robots_take_no_sub_step_longer_than_the_pairs(monkeypatch):
+    """Every integration piece of a chain (any length, between events) is cut into sub-steps <= T/4, the pair's."""
+    from wingguard.plant.robot import DiffDriveRobot
+
+    scn = load_scenario("convoy").with_overrides(**{"formation.wingmen": 3})
+    pieces = []
+    real = DiffDriveRobot.advance
+
+    def spy(self, dt, substeps=4):
+        pieces.append((dt, substeps))
+        return real(self, dt, substeps)
+
+    monkeypatch.setattr(DiffDriveRobot, "advance", spy)
+    run_closed_loop(scn, 2, duration=20.0)
+    dts = np.array([d for d, _ in pieces])
+    steps = np.array([k for _, k in pieces])
+    assert len(pieces) > 1000 and dts.max() > scn.period  # a late event: a piece longer than a period too
+    assert np.all(dts / steps <= scn.period / 4 + 1e-12)
+    # and no more sub-steps than that takes: a piece of up to T/4 in one, the pair's full period in four
+    assert np.all(steps == 1 + np.floor(dts * 4 / scn.period))
+
+
+def test_a_chain_robot_moved_in_pieces_follows_a_fine_integration():
+    """A wingman braking and turning, moved in the chain's uneven pieces, against 0.1 ms Euler steps of the same ODE.
+
+    The reference is the model's differential equation (clipped first-order wheel lag, unicycle pose)
+    integrated independently with steps 250 times shorter; the chain's error must stay near the pair's own
+    (the same manoeuvre advanced a period at a time in 4 sub-steps: both are O(h) in the heading, h <= T/4),
+    where one sub-step a piece (up to a period long) is several times worse.
+    """
+    from wingguard.plant.robot import DiffDriveRobot
+
+    scn = load_scenario("convoy")
+    cfg, T = scn.robot, scn.period
+    rng = np.random.default_rng(5)
+    cuts = np.sort(rng.uniform(0.0, 6.0, 300))  # uneven event times, ~20 ms apart on average
+    events = np.concatenate([cuts, np.arange(0.0, 6.0 + T / 2, T)])
+
+    def commands(t):
+        return (1.0, 1.2) if t < 2.0 else ((0.2, 0.0) if t < 4.0 else (1.5, 1.5))
+
+    def reference():
+        vl = vr = 1.5
+        x = y = th = 0.0
+        h = 1e-4
+        for k in range(int(round(6.0 / h))):
+            cl, cr = commands(k * h)
+            al = max(-cfg.max_wheel_accel, min(cfg.max_wheel_accel, (cl - vl) / cfg.wheel_tau))
+            ar = max(-cfg.max_wheel_accel, min(cfg.max_wheel_accel, (cr - vr) / cfg.wheel_tau))
+            v, w = 0.5 * (vl + vr), (vr - vl) / cfg.wheel_base
+            x += v * math.cos(th) * h
+            y += v * math.sin(th) * h
+            th += w * h
+            vl += al * h
+            vr += ar * h
+        return np.array([x, y, th])
+
+    def moved(times, substeps):
+        rob = DiffDriveRobot(cfg, speed=1.5)
+        t = 0.0
+        for stop in times:
+            if stop > t:
+                rob.command(*commands(t))
+                dt = stop - t
+                rob.advance(dt, substeps(dt))
+                t = stop
+        return np.array([rob.x, rob.y, rob.theta])
+
+    want = reference()
+    chain = moved(np.unique(np.append(events, 6.0)), lambda dt: 1 + int(dt * 4 / T))
+    pair = moved(np.arange(T, 6.0 + T / 2, T), lambda dt: 4)
+    coarse = moved(np.unique(np.append(events, 6.0)), lambda dt: 1)
+    err = {name: np.abs(got - want) for name, got in (("chain", chain), ("pair", pair), ("coarse", coarse))}
+    assert err["chain"].max() <= 1.1 * err["pair"].max()
+    assert err["coarse"].max() > 2.0 * err["pair"].max()  # the test can tell a coarser rule

@@ -149,6 +149,10 @@ class World:
         # moving every robot at each would cost N^2); the pair moves both robots at every step, as always
         self._lazy = N > 1
         self._robot_t = [0.0] * (N + 1)  # s, time each robot has been integrated to (chain only)
+        # a chain's robots move in pieces of any length between events (median ~14 ms at N = 8, 5 a period): each
+        # piece takes as many sub-steps as keep them no longer than the pair's (a period's advance in 4 sub-steps),
+        # where 4 fixed ones would make most of them 3-4 ms and cost a chain 2.7 times the pair's integration
+        self._inv_h = 4.0 / scn.period
 
     def _sync(self, *agents: int) -> None:
         """Integrate the given wingmen up to now (a chain's robots lag until they are needed)."""
@@ -156,7 +160,8 @@ class World:
             t, robot_t = self.t, self._robot_t
             for i in agents:
                 if i > 0 and robot_t[i] < t:
-                    self.agents[i].advance(t - robot_t[i])
+                    dt = t - robot_t[i]
+                    self.agents[i].advance(dt, 1 + int(dt * self._inv_h))
                     robot_t[i] = t
 
     @property
@@ -169,12 +174,14 @@ class World:
         """Exact (r, u, a, off_axis) of link i (agent i-1 ahead of wingman i) now."""
         agents = self.agents
         if self._lazy:  # _sync(i - 1, i), inline: the chain's commonest call
-            t, robot_t = self.t, self._robot_t
+            t, robot_t, inv_h = self.t, self._robot_t, self._inv_h
             if i > 1 and robot_t[i - 1] < t:
-                agents[i - 1].advance(t - robot_t[i - 1])
+                dt = t - robot_t[i - 1]
+                agents[i - 1].advance(dt, 1 + int(dt * inv_h))
                 robot_t[i - 1] = t
             if robot_t[i] < t:
-                agents[i].advance(t - robot_t[i])
+                dt = t - robot_t[i]
+                agents[i].advance(dt, 1 + int(dt * inv_h))
                 robot_t[i] = t
         return relative_truth(agents[i - 1], agents[i])
 
@@ -311,7 +318,7 @@ class World:
             L = self.leader
             radio.broadcast(t, t, L.x, L.y, L.theta, 0.5 * (L.vl + L.vr), ap.accel_cmd, ap.maneuver)
         if self._lazy:
-            self.leader.advance(T)
+            self.leader.advance(T, 1 + int(T * self._inv_h))
         else:
             for robot in self.agents:
                 robot.advance(T)
