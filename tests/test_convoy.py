@@ -72,9 +72,13 @@ def test_carrier_sense_defers_a_frame_that_finds_the_air_busy():
     assert ch._air[-1][0] == pytest.approx(first[1])
 
 
-def test_a_chain_reports_every_link_and_names_agents(tmp_path):
+def test_a_chain_reports_every_link_and_names_agents(tmp_path, capsys):
     assert main(["run", "convoy", "--seed", "1", "--wingmen", "3", "--duration", "30", "--out",
                  str(tmp_path / "c")]) == 0
+    wrote = capsys.readouterr().out.strip().splitlines()[-1]  # the closing line names every file in the directory
+    listed = set(wrote.split("(", 1)[1].rstrip(")").split(", "))
+    assert listed == {p.name for p in (tmp_path / "c").iterdir() if not p.name.startswith(".")}
+    assert "chain_separation.png" in listed
     s = json.loads((tmp_path / "c" / "summary.json").read_text())
     pairs = s["pairs"]
     assert [p["link"] for p in pairs] == [1, 2, 3] and len(s["agents"]) == 3

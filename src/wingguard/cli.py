@@ -122,7 +122,7 @@ def _cmd_run(args) -> int:
     from .estimation.registry import UnknownEstimator
     from .firmware.wingman import InLoopFilterError
     from .report.tables import format_table, run_summary_rows
-    from .sim.output import run_out_dir, write_run
+    from .sim.output import run_files, run_out_dir, write_run
     from .sim.runner import run_closed_loop
     from .sim.summary import host_timing, summarize
 
@@ -148,8 +148,7 @@ def _cmd_run(args) -> int:
     write_run(rec, summary, out, plots=not args.no_plots, timing=host_timing(rec))
     rows = run_summary_rows(summary, scn, rec)
     print(format_table(["run", "result"], rows))
-    print(f"wrote {out}/ (timeseries.csv, summary.json, host_timing.json, events.log"
-          f"{'' if args.no_plots else ', separation.png, estimates.png, paths.png'})")
+    print(f"wrote {out}/ ({', '.join(run_files(out))})")  # a chain's run adds its chain_*.png
     return 0
 
 

@@ -206,6 +206,11 @@ def _replace_dir(tmp: Path, out: Path) -> None:
     old.rmdir()
 
 
+def run_files(out: Path) -> list[str]:
+    """The files wingguard wrote into the run directory ``out``, in the order written (its marker's list)."""
+    return json.loads((Path(out) / MARKER).read_text())
+
+
 def write_run(rec: RunRecord, summary: dict, out: Path, plots: bool = True, timing: dict | None = None,
               flag: str = "--out") -> Path:
     """Write the run directory ``out`` atomically (see the module docstring for what ``out`` may be).
