@@ -303,6 +303,22 @@ class FilterConfig(_Section):
     censor: bool = False
     # P(no echo | leader within reach); >= 1e-6: the update stops at |alpha| > 8, where ell < 1e-8 only then
     censor_dropout: Annotated[float, Field(ge=1e-6, lt=1.0)] = 0.02
+    # the range-only rows (akf, akf-singer, singer, kf-tuned) take the wingman's own acceleration, which it knows
+    # without the radio (its commands through the wheel lag, its encoders; filter.own_accel says which instant), as
+    # their known input c, the leader's share left to the process noise (firmware/wingman.py; docs/akf.md section 15);
+    # off: no input (the paper's range-only filter). Not in the 8051 image
+    range_own_input: bool = False
+    # (m/s^2)^2, with range_own_input: the leader's unknown acceleration as a white input, range_input_var G G' added
+    # to every step's Q of those rows, unscaled (for a range-only filter the leader's input is always unknown, as
+    # stale_input_var's is for a radio-aided one with the radio stale); 0: none
+    range_input_var: NonNegFloat = 0.0
+
+    @model_validator(mode="after")
+    def _check(self) -> "FilterConfig":
+        if self.range_input_var and not self.range_own_input:
+            raise ValueError(f"range_input_var = {self.range_input_var:g} needs range_own_input = true "
+                             "(it is the variance of the input the range-only rows then lack)")
+        return self
 
 
 class GuardConfig(_Section):

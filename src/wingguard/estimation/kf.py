@@ -204,6 +204,7 @@ class KalmanFilter:
         h, T, v = self.h, self.T, (float(input_var) if use_input else 0.0)
         # input_var G G' + range_walk e0 e0': the unscaled floor of Q_k
         self.Q_input = (v * h * h + float(range_walk), v * h * T, 0.0, v * T * T, 0.0, 0.0)
+        self._G = (h, T)  # the input's first two components (its third is 0)
         self.input_jump = float(input_jump) if use_input else 0.0
         self.stale_input_var = float(stale_input_var) if (use_input and use_speed) else 0.0
         # (m/s^2)^2, the white error of the c held over the coming period, added as own_input_var G G' at the next
@@ -331,7 +332,7 @@ class KalmanFilter:
         if zu is None:
             v += self.stale_input_var
         if v:
-            T, h = self.T, self.h
+            h, T = self._G  # G = [T^2/2, T, 0] (the Singer rows: their Gamma)
             P = self.P
             P[0] += v * h * h
             P[1] += v * h * T
@@ -507,24 +508,40 @@ class SingerKF(KalmanFilter):
         Range measurement variance, m^2.
     Phi : array_like, shape (3, 3)
         Transition, upper triangular (from :func:`~wingguard.estimation.models.singer`).
+    Gamma : array_like, shape (3,), optional
+        Input vector of a known acceleration c held over the period (from
+        :func:`~wingguard.estimation.models.singer_input`; used if ``use_input``:
+        x = Phi x + Gamma c, and ``input_var`` adds input_var Gamma Gamma'); None: [T^2/2, T, 0].
     **kw
-        As for :class:`KalmanFilter` (range-only: no input, no speed).
+        As for :class:`KalmanFilter` (no speed; an input only with ``filter.range_own_input``).
     """
 
     name = "singer"
 
-    def __init__(self, T: float, Q, R: float, *, Phi, **kw) -> None:
+    def __init__(self, T: float, Q, R: float, *, Phi, Gamma=None, **kw) -> None:
         super().__init__(T, Q, R, **kw)
         F = np.asarray(Phi, dtype=float)
         if F.shape != (3, 3) or F[1, 0] != 0.0 or F[2, 0] != 0.0 or F[2, 1] != 0.0:
             raise ValueError("Phi must be 3x3 upper triangular")
         self.F = tuple(float(F[i, j]) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))
+        if Gamma is not None:
+            g = np.asarray(Gamma, dtype=float)
+            if g.shape != (3,) or g[2] != 0.0:
+                raise ValueError("Gamma must be a 3-vector with Gamma[2] = 0 (c enters the speed)")
+            g0, g1 = float(g[0]), float(g[1])
+            self._G = (g0, g1)
+            v = float(kw.get("input_var", 0.0)) if self.use_input else 0.0
+            self.Q_input = (v * g0 * g0 + float(kw.get("range_walk", 0.0)), v * g0 * g1, 0.0, v * g1 * g1, 0.0, 0.0)
 
     def predict(self, c: float = 0.0) -> None:
-        """Time update x = Phi x, P = Phi P Phi' + s Q (Phi upper triangular)."""
+        """Time update x = Phi x + Gamma c, P = Phi P Phi' + s Q (Phi upper triangular; c = 0 without input)."""
         f00, f01, f02, f11, f12, f22 = self.F
         x0, x1, x2 = self.x
-        self.x = [f00 * x0 + f01 * x1 + f02 * x2, f11 * x1 + f12 * x2, f22 * x2]
+        if c:
+            g0, g1 = self._G
+            self.x = [f00 * x0 + f01 * x1 + f02 * x2 + g0 * c, f11 * x1 + f12 * x2 + g1 * c, f22 * x2]
+        else:
+            self.x = [f00 * x0 + f01 * x1 + f02 * x2, f11 * x1 + f12 * x2, f22 * x2]
         p00, p01, p02, p11, p12, p22 = self.P
         # A = Phi P (rows of Phi times the symmetric P)
         a00 = f00 * p00 + f01 * p01 + f02 * p02

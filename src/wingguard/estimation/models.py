@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["transition", "input_matrix", "H", "q_paper", "q_white_jerk", "singer", "PAPER_Q_DIAG"]
+__all__ = ["transition", "input_matrix", "H", "q_paper", "q_white_jerk", "singer", "singer_input", "PAPER_Q_DIAG"]
 
 H = np.array([[1.0, 0.0, 0.0]])
 PAPER_Q_DIAG = (0.1, 0.5, 0.2)
@@ -93,3 +93,24 @@ def singer(tau_u: float, tau_a: float, q: float, T: float) -> tuple[np.ndarray, 
     Phi = E[3:, 3:].T
     Q = Phi @ E[:3, 3:]
     return Phi, 0.5 * (Q + Q.T)
+
+
+def singer_input(tau_u: float, tau_a: float, T: float) -> np.ndarray:
+    """Input vector Gamma of the mean-reverting model for a known acceleration c held over one period.
+
+    .. math::
+
+        \\dot u = -u/\\tau_u + a + c,\\quad \\Gamma = \\int_0^T e^{A s}\\,ds\\;[0, 1, 0]^T
+
+    (the upper-right block of ``expm([[A, B], [0, 0]] T)``). With tau_u infinite it is
+    :func:`input_matrix`, [T^2/2, T, 0]. c enters the speed, not the mean-reverting acceleration
+    state: it is the wingman's own acceleration (``filter.range_own_input``), known, while the
+    state holds the leader's.
+    """
+    from scipy.linalg import expm
+
+    A = np.array([[0.0, 1.0, 0.0], [0.0, -1.0 / tau_u, 1.0], [0.0, 0.0, -1.0 / tau_a]])
+    M = np.zeros((4, 4))
+    M[:3, :3], M[1, 3] = A, 1.0
+    g = expm(M * T)[:3, 3]
+    return np.array([g[0], g[1], 0.0])

@@ -7,7 +7,7 @@ from ..config import Scenario
 from .akf import COUPLINGS, AdaptiveKalmanFilter, SingerAKF
 from .baselines import IMM, RawRange, SageHusaKF
 from .kf import KalmanFilter, SingerKF
-from .models import q_paper, q_white_jerk, singer
+from .models import q_paper, q_white_jerk, singer, singer_input
 
 __all__ = ["CAUSAL_ROWS", "ABLATION_ROWS", "make_estimator", "estimator_names", "UnknownEstimator"]
 
@@ -59,22 +59,27 @@ def make_estimator(name: str, scn: Scenario, *, tuned_q: float | None = None):
                s_min=f.s_min, s_max=f.s_max, memory=f.memory, rise=f.rise, window=f.window,
                layer_states=f.layer_states)
     q_t = tuned_q if tuned_q is not None else f.tuned_q
+    # filter.range_own_input: the range-only rows take the wingman's own acceleration as their known input (the
+    # firmware gives them its own term only), the leader's as a white input of variance range_input_var
+    own = dict(use_input=True, input_var=f.range_input_var) if f.range_own_input else {}
     if name == "raw":
         return RawRange(R)
     if name == "kf-paper":
         return KalmanFilter(T, Qp, R, **common)
     if name == "kf-tuned":
-        return KalmanFilter(T, q_white_jerk(q_t, T), R, **common)
+        return KalmanFilter(T, q_white_jerk(q_t, T), R, **common, **own)
+    gamma = dict(Gamma=singer_input(f.singer_tau_u, f.singer_tau_a, T)) if own else {}
     if name == "singer":
         Phi, Qs = singer(f.singer_tau_u, f.singer_tau_a, f.singer_q, T)
-        return SingerKF(T, Qs, R, Phi=Phi, **common)
+        return SingerKF(T, Qs, R, Phi=Phi, **gamma, **common, **own)
     if name == "akf-singer":
         Phi, Qs = singer(f.singer_tau_u, f.singer_tau_a, f.singer_q_max, T)
-        return SingerAKF(T, Qs, R, Phi=Phi, coupling=FINAL_COUPLING, **{**akf, "s_min": f.singer_s_min}, **common)
+        return SingerAKF(T, Qs, R, Phi=Phi, coupling=FINAL_COUPLING, **{**akf, "s_min": f.singer_s_min}, **gamma,
+                         **common, **own)
     if name == "kf-radio":
         return KalmanFilter(T, q_white_jerk(f.radio_q, T), R, **common, **radio)
     if name == "akf":
-        return AdaptiveKalmanFilter(T, Qp, R, coupling=FINAL_COUPLING, **akf, **common)
+        return AdaptiveKalmanFilter(T, Qp, R, coupling=FINAL_COUPLING, **akf, **common, **own)
     if name == "akf-radio":
         # with the speed measured, the paper's diagonal Q (0.1 m^2 per step on r itself) would
         # throw the integrated speed away: the radio-aided AKF scales a white-jerk Q instead

@@ -117,6 +117,10 @@ class WingmanFirmware:
         # acceleration over the coming period under them (aids.own_mean_accel); a-hat keeps the one at the trigger
         self._own_mean = scn.filter.own_accel == "period-mean"
         self._own_args = None
+        # filter.range_own_input: a range-only row with the own acceleration as its input gets the own term only (the
+        # leader's broadcast is not its input); with own_accel = "period-mean", held as for the radio rows
+        self._range_own = (scn.filter.range_own_input and getattr(self.filter, "use_input", False)
+                           and not getattr(self.filter, "use_speed", False))
         # filter.own_input_noise: the own term's encoder noise over the echo wait, beyond the open-loop streams' (the
         # calibration's) level, goes into the c the filter holds over the coming period (aids.own_accel_noise_excess)
         self._own_noise = scn.filter.own_input_noise and getattr(self.filter, "use_input", False)
@@ -273,7 +277,12 @@ class WingmanFirmware:
         cmd_l, cmd_r = self.cmd
         v_own, a_own = own_motion(0.5 * (vl + vr), 0.5 * (cmd_l + cmd_r), tof, self._tau, self._a_max)
         r_aid = r_prev if r_prev == r_prev else (z or 0.0)
-        if self._lead is None and not self._bearing and not self._own_mean:  # the shipped aids
+        if self._range_own:  # the own term only: c = -a_W, as radio_aids gives with no leader message
+            c, zu, c_out = -a_own, None, None
+            if self._own_mean:
+                c_out = c  # a-hat with the own acceleration at the trigger; the held c is replaced after the command
+                self._own_args = (None, math.inf, v_own, r_aid, None)
+        elif self._lead is None and not self._bearing and not self._own_mean:  # the shipped aids
             c, zu = radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid, self.aid_timeout)
             c_out = None
         else:

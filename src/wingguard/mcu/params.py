@@ -139,7 +139,8 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
                                                ("filter.range_walk", fc.range_walk, (0.0,)),
                                                ("filter.zoh_pre_step", fc.zoh_pre_step, (False,)),
                                                ("filter.own_input_noise", fc.own_input_noise, (False,)),
-                                               ("filter.own_output_noise", fc.own_output_noise, ("none",)))
+                                               ("filter.own_output_noise", fc.own_output_noise, ("none",)),
+                                               ("filter.range_own_input", fc.range_own_input, (False,)))
              if v not in ok]
     if calib:
         raise UsageError(f"scenario {scn.name!r}: {', '.join(calib)} is not in the 8051 image (it has "

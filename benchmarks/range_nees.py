@@ -1,0 +1,257 @@
+"""Consistency of the range-only filters (issue 12 item 4): the wingman's own acceleration as input, leader models.
+
+Run (from the repository root, venv active):
+
+    python benchmarks/range_nees.py [--train 1000-1099] [--score 0-99] [--variants shipped,own,...]
+                                    [--scenarios paper,val_timing,...] [--rows akf,akf-singer] [--workers 1]
+                                    [--grid NAME --grid-base VARIANT] [--json out.json]
+
+The range-only ``akf`` takes no input: its relative acceleration state holds
+the leader's acceleration, which it cannot see, and the wingman's own, which
+the wingman knows without any radio (its wheel targets through the wheel lag,
+its encoders). ``filter.range_own_input`` gives the range-only rows that own
+term as their known input c (``filter.own_accel``: at the trigger, or its
+period mean with a-hat reported at the trigger), and ``filter.range_input_var``
+the leader's unknown acceleration as a white input. This script scores
+variants of those keys and of the leader model on the open-loop streams of
+``wingguard filters``: every variant's rows see the same echoes (the stream of
+:func:`~wingguard.sim.streams.generate_stream`) and, as c, the own term only
+(the same generator with ``filter.aid_timeout`` below one period, so that no
+leader frame is fresh and radio_aids returns the own term: c = -a_W, c_out
+likewise; the plant's draws do not depend on it, which the script checks on
+the truth; the echoes are the first stream's, referred to the trigger with
+the radio speed as every row of ``wingguard filters`` gets them).
+
+Printed per (scenario, variant, row), as benchmarks/calibration_study.py:
+RMSE r / u / a (mean over runs after a 2 s warm-up), the ensemble NEES pass
+(the share of steps whose mean NEES over the m runs lies in
+[chi2(0.025, 3m)/m, chi2(0.975, 3m)/m], [2.54, 3.50] for m = 100: the test of
+``wingguard filters`` and issue 12), the per-run pass, the time-averaged NEES,
+r's 2 sigma coverage and the per-state e^2/sigma^2 on the leader's steady and
+maneuvering steps (report.filters.maneuver_mask). Issue 12's target: pass >= 70%,
+coverage >= 93%, RMSE no more than 5% worse than the shipped row.
+
+Choose on the training seeds (1000..1099 gives the 100-run band), score on the
+held-out seeds 0..99 (those of ``wingguard filters``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _machine import cpu_model  # noqa: E402
+from _scenarios import SCENARIOS  # noqa: E402
+
+from wingguard.config import ScenarioError, load_scenario  # noqa: E402
+from wingguard.estimation.registry import make_estimator  # noqa: E402
+from wingguard.report.filters import coverage2, maneuver_mask, nees, pass_rate, run_estimator, score  # noqa: E402
+from wingguard.sim.streams import generate_stream  # noqa: E402
+
+ROWS = ("akf", "akf-singer")
+OWN = {"filter.range_own_input": True}
+# variant name -> scenario overrides (docs/akf.md section 15)
+VARIANTS: dict[str, dict] = {
+    "shipped": {},
+    # 1. the own acceleration as the known input, the rest as shipped
+    "own": OWN,
+    "own-mean": OWN | {"filter.own_accel": "period-mean"},
+    # 2. the leader's unknown acceleration as a white input (alone it needs the input: the key refuses otherwise)
+    "own-var0.01": OWN | {"filter.range_input_var": 0.01},
+    "own-var0.05": OWN | {"filter.range_input_var": 0.05},
+    # the detector faster and its steady Q lower (the grid's best on training seeds 1000..1099, see --grid)
+    "own-fast": OWN | {"filter.s_min": 0.001, "filter.s_max": 3.0, "filter.rise": 10.0, "filter.window": 1.0},
+    "fast": {"filter.s_min": 0.001, "filter.s_max": 3.0, "filter.rise": 10.0, "filter.window": 1.0},
+}
+# --grid NAME: the parameters searched on the training seeds of paper (on top of --grid-base)
+GRIDS = {
+    "akf": {"filter.s_min": (0.001, 0.003, 0.01), "filter.s_max": (1.0, 3.0), "filter.rise": (10.0, 30.0),
+            "filter.window": (1.0, 3.0)},
+    # the paper's diagonal Q against diagonals whose u : a ratio is a white jerk's (q T^3/3 : q T, q = 10 and 3)
+    "akf-q": {"filter.q_diag": ((0.1, 0.5, 0.2), (5e-5, 3.3e-3, 1.0), (1.5e-5, 1e-3, 0.3)),
+              "filter.s_min": (0.001, 0.003, 0.01), "filter.window": (1.0, 3.0)},
+    "akf-var": {"filter.range_input_var": (0.003, 0.01, 0.03, 0.1), "filter.s_min": (0.001, 0.003)},
+    "akf-singer": {"filter.singer_tau_a": (0.35, 0.7, 1.4), "filter.singer_s_min": (0.1, 0.3),
+                   "filter.singer_q_max": (3.0, 10.0)},
+}
+WARMUP = 2.0  # s, as wingguard filters
+LO1, HI1 = stats.chi2.ppf(0.025, 3), stats.chi2.ppf(0.975, 3)
+BLIND = 1e-3  # s: filter.aid_timeout of the own-term stream (below one period: no leader frame is ever fresh)
+
+
+def own_stream(scn, seed: int):
+    """The seed's stream with the own term alone as c (and c_out) and no radio speed (see the module docstring)."""
+    s = generate_stream(scn, seed)
+    o = generate_stream(scn.with_overrides(**{"filter.aid_timeout": BLIND}), seed)
+    for k in ("r", "u", "a", "maneuver"):  # (z is referred to the trigger with the radio speed, so it differs)
+        if not np.array_equal(getattr(s, k), getattr(o, k), equal_nan=True):
+            raise AssertionError(f"seed {seed}: the own-term stream's {k} differs (the plant's draws moved)")
+    nan = np.full(len(s), math.nan)
+    return replace(s, c=o.c, c_out=o.c_out, zu=nan, zu_var=None, c_imu=None)
+
+
+def _job(args):
+    path, overrides, seed, rows = args
+    scn = load_scenario(path).with_overrides(**overrides)
+    s = own_stream(scn, seed)
+    man = maneuver_mask(s)
+    k0 = int(round(WARMUP / s.T))
+    truth = np.column_stack([s.r, s.u, s.a])
+    out = {}
+    for row in rows:
+        tr = run_estimator(make_estimator(row, scn), s)
+        sc = score(tr, s)
+        sc["cov2_r"] = coverage2(tr, s)
+        ratio = (truth - tr.x) ** 2 / np.stack([tr.P[:, i, i] for i in range(3)], axis=1)
+        ratio[:k0] = np.nan
+        out[row] = (sc, nees(tr, s), ratio, man)
+    return out
+
+
+def evaluate(path: str, overrides: dict, seeds: list[int], rows=ROWS, workers: int = 1) -> dict[str, dict]:
+    """Score ``rows`` on ``seeds`` of the scenario at ``path`` with ``overrides``."""
+    jobs = [(path, overrides, s, rows) for s in seeds]
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            res = list(pool.map(_job, jobs, chunksize=max(1, len(jobs) // (4 * workers))))
+    else:
+        res = [_job(j) for j in jobs]
+    out = {}
+    for row in rows:
+        scs = [r[row][0] for r in res]
+        ne = np.vstack([r[row][1] for r in res])
+        ratio = np.stack([r[row][2] for r in res])
+        man = np.vstack([r[row][3] for r in res])
+        d = {f"rmse_{k}": float(np.mean([s[f"rmse_{k}"] for s in scs])) for k in "rua"}
+        d["anees_pass"] = pass_rate(ne, 3)
+        fin = np.isfinite(ne)
+        d["perrun_pass"] = float(np.mean((ne[fin] >= LO1) & (ne[fin] <= HI1)))
+        d["anees"] = float(np.nanmean(ne[:, int(round(WARMUP / 0.1)):]))
+        d["cov2_r"] = float(np.mean([s["cov2_r"] for s in scs]))
+        for ph, m in (("steady", ~man), ("man", man)):
+            d[f"ratio_{ph}"] = [float(np.nanmean(ratio[..., j][m])) for j in range(3)]
+        out[row] = d
+    return out
+
+
+def fmt(row: str, d: dict) -> str:
+    rs, rm = d["ratio_steady"], d["ratio_man"]
+    return (f"  {row:10s} r {d['rmse_r']:.3f} u {d['rmse_u']:.3f} a {d['rmse_a']:.3f} | NEES pass "
+            f"{100 * d['anees_pass']:5.1f}% per-run {100 * d['perrun_pass']:5.1f}% mean {d['anees']:5.2f} | "
+            f"cov2 {100 * d['cov2_r']:5.1f}% | e2/s2 steady {rs[0]:.2f}/{rs[1]:.2f}/{rs[2]:.2f} "
+            f"man {rm[0]:.2f}/{rm[1]:.2f}/{rm[2]:.2f}")
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        a, _, b = text.partition("-")
+        lo, hi = int(a), int(b or a)
+    except ValueError:
+        raise SystemExit(f"range_nees: seed range {text!r}: expected N or N-M") from None
+    if lo < 0 or hi < lo:
+        raise SystemExit(f"range_nees: seed range {text!r}: expected 0 <= N <= M")
+    return list(range(lo, hi + 1))
+
+
+def grid(args, rows: tuple[str, ...]) -> int:
+    """Every GRIDS setting on the training seeds of paper, ranked by NEES pass among those within 5% of the
+    shipped row's RMSE with coverage >= 93%."""
+    seeds = _seeds(args.train)
+    row = rows[0]
+    print(f"machine: {cpu_model()}; python {sys.version.split()[0]}; grid {args.grid} on {args.grid_base}, row {row}, "
+          f"seeds {args.train}")
+    ref = evaluate("paper", {}, seeds, (row,), args.workers)[row]
+    print("shipped:")
+    print(fmt(row, ref), flush=True)
+    keys = list(GRIDS[args.grid])
+    out = []
+    for vals in itertools.product(*(GRIDS[args.grid][k] for k in keys)):
+        ov = VARIANTS[args.grid_base] | dict(zip(keys, vals))
+        d = evaluate("paper", ov, seeds, (row,), args.workers)[row]
+        worst = max(d[f"rmse_{k}"] / ref[f"rmse_{k}"] for k in "rua")
+        out.append((ov, d, worst))
+        print(" ".join(f"{k.split('.')[-1]}={v}" for k, v in zip(keys, vals)), f"worst RMSE ratio {worst:.3f}")
+        print(fmt(row, d), flush=True)
+    ok = [o for o in out if o[2] <= 1.05 and o[1]["cov2_r"] >= 0.93]
+    print(f"\n{len(ok)} of {len(out)} settings within 5% RMSE and >= 93% coverage; best by NEES pass:")
+    for ov, d, worst in sorted(ok, key=lambda o: -o[1]["anees_pass"])[:5]:
+        print(" ", {k: ov[k] for k in keys}, f"worst RMSE ratio {worst:.3f}")
+        print(fmt(row, d))
+    print("best by NEES pass at any RMSE:")
+    for ov, d, worst in sorted(out, key=lambda o: -o[1]["anees_pass"])[:3]:
+        print(" ", {k: ov[k] for k in keys}, f"worst RMSE ratio {worst:.3f}")
+        print(fmt(row, d))
+    if args.json:
+        Path(args.json).write_text(json.dumps([{"overrides": ov, "result": d, "worst_rmse_ratio": w}
+                                               for ov, d, w in out], indent=1))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--train", default="1000-1099", help="training seeds N-M (default 1000-1099); 'none' to skip")
+    ap.add_argument("--score", default="0-99", help="held-out scoring seeds N-M (default 0-99); 'none' to skip")
+    ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated variant names")
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated scenario names (scoring)")
+    ap.add_argument("--rows", default=",".join(ROWS), help="comma-separated range-only rows")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--grid", choices=sorted(GRIDS), help="grid search GRIDS[NAME] on the training seeds of paper "
+                    "(the first --rows row)")
+    ap.add_argument("--grid-base", default="own", help="variant the grid starts from (default own)")
+    args = ap.parse_args(argv)
+    names = args.variants.split(",")
+    scens = args.scenarios.split(",")
+    rows = tuple(args.rows.split(","))
+    for flag, given, known in (("--variants", names, VARIANTS), ("--scenarios", scens, SCENARIOS),
+                               ("--grid-base", [args.grid_base], VARIANTS)):
+        bad = [n for n in given if n not in known]
+        if bad:
+            print(f"range_nees: {flag}: unknown {', '.join(bad)}; expected some of {', '.join(known)}", file=sys.stderr)
+            return 2
+    try:
+        for r in rows:
+            make_estimator(r, load_scenario("paper"))
+    except ValueError as exc:
+        print(f"range_nees: --rows: {exc}", file=sys.stderr)
+        return 2
+    if args.grid:
+        return grid(args, rows)
+    print(f"machine: {cpu_model()}; python {sys.version.split()[0]}")
+    doc = {}
+    for phase, text in (("train", args.train), ("score", args.score)):
+        if text == "none":
+            continue
+        seeds = _seeds(text)
+        for scen in scens if phase == "score" else ["paper"]:
+            for v in names:
+                t0 = time.time()
+                try:
+                    res = evaluate(SCENARIOS[scen], VARIANTS[v], seeds, rows, args.workers)
+                except ScenarioError as exc:
+                    print(f"range_nees: variant {v}: {exc}".splitlines()[0], file=sys.stderr)
+                    return 2
+                print(f"[{phase} seeds {text}] {scen} / {v} ({time.time() - t0:.0f} s)", flush=True)
+                for row in rows:
+                    print(fmt(row, res[row]), flush=True)
+                doc.setdefault(phase, {}).setdefault(scen, {})[v] = res
+    if args.json:
+        Path(args.json).write_text(json.dumps(doc, indent=1))
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
