@@ -32,7 +32,9 @@ trigger (r_true, u_true, a_true) it prints:
 - ``e²/σ² r/u/a``: the mean normalized squared error of each state (1 if
   consistent), on the leader's steady (no maneuver for report.filters'
   MANEUVER_TAIL = 3 s) and maneuvering steps.
-- with ``--corr``, a third line: the errors' normalized cross moments
+- the RMSE of r, u and a over the same steps (each run's, averaged over the runs, as
+  ``wingguard filters``);
+- with ``--corr``, a further line: the errors' normalized cross moments
   mean(e_i e_j / (σ_i σ_j)) for (r, u), (r, a), (u, a) against the model's
   mean correlation P_ij / (σ_i σ_j) (equal if consistent): what the NEES
   scores beyond the marginals.
@@ -186,6 +188,9 @@ def consistency(runs: list[dict], mask_key: str | None) -> dict:
     pairs = ((0, 1), (0, 2), (1, 2))
     out["corr_err"] = [float(np.mean(e[:, i] * e[:, j] / (sd[:, i] * sd[:, j]))) for i, j in pairs]
     out["corr_model"] = [float(np.mean(P[:, i, j] / (sd[:, i] * sd[:, j]))) for i, j in pairs]
+    # RMSE of r, u, a as wingguard filters scores it: each run's over its selected steps, averaged over the runs
+    out["rmse"] = [float(np.mean([np.sqrt(np.nanmean(r["e"][m, j] ** 2)) for r, m in zip(runs, sel) if m.any()]))
+                   for j in range(3)]
     return out
 
 
@@ -247,6 +252,9 @@ def main() -> None:
                   + " ".join(f"{100 * c:5.1f}%" for c in o["cov"])
                   + "   " + " ".join(f"{_fmt(v, '6.2f')}" for v in o["z2_steady"])
                   + " | " + " ".join(f"{_fmt(v, '5.2f')}" for v in o["z2_man"]), flush=True)
+            if key is None:
+                print(f"{'':>18} RMSE r / u / a (mean of the runs'): " + " / ".join(f"{v:.3f}" for v in o["rmse"]),
+                      flush=True)
             if args.corr and key is None:
                 print(f"{'':>18} cross moments (r,u) (r,a) (u,a): errors "
                       + " ".join(f"{v:+.3f}" for v in o["corr_err"]) + ", model "

@@ -28,7 +28,10 @@ RMSE r / u / a (mean over runs after a 2 s warm-up), the ensemble NEES pass
 [chi2(0.025, 3m)/m, chi2(0.975, 3m)/m], [2.54, 3.50] for m = 100: the test of
 ``wingguard filters`` and issue 12), the per-run pass, the time-averaged NEES,
 r's 2 sigma coverage and the per-state e^2/sigma^2 on the leader's steady and
-maneuvering steps (report.filters.maneuver_mask). Issue 12's target: pass >= 70%,
+maneuvering steps (report.filters.maneuver_mask), and the pass by phase of the
+leader's script (:func:`phases`: start-up, transitions, maneuvering, steady; the
+transitions, when a ramp starts or ends, are what a range-only filter cannot
+see coming). Issue 12's target: pass >= 70%,
 coverage >= 93%, RMSE no more than 5% worse than the shipped row.
 
 Choose on the training seeds (1000..1099 gives the 100-run band), score on the
@@ -70,10 +73,17 @@ VARIANTS: dict[str, dict] = {
     # 2. the leader's unknown acceleration as a white input (alone it needs the input: the key refuses otherwise)
     "own-var0.01": OWN | {"filter.range_input_var": 0.01},
     "own-var0.05": OWN | {"filter.range_input_var": 0.05},
-    # the detector faster and its steady Q lower (the grid's best on training seeds 1000..1099, see --grid)
-    "own-fast": OWN | {"filter.s_min": 0.001, "filter.s_max": 3.0, "filter.rise": 10.0, "filter.window": 1.0},
-    "fast": {"filter.s_min": 0.001, "filter.s_max": 3.0, "filter.rise": 10.0, "filter.window": 1.0},
+    # 3. the steady Q lower and the detector's window shorter: the best of --grid akf (paper's Q) and of --grid akf-q
+    # (a diagonal Q with a white jerk's u : a ratio) within 5% RMSE, training seeds 1000..1039
+    "own-fast": OWN | {"filter.s_min": 0.001, "filter.rise": 30.0, "filter.window": 1.0},
+    "own-jerk": OWN | {"filter.q_diag": (5e-5, 0.0033, 1.0), "filter.s_min": 0.001, "filter.window": 1.0},
+    "fast": {"filter.s_min": 0.001, "filter.rise": 30.0, "filter.window": 1.0},
 }
+# the closed loop is flown by benchmarks/closed_loop_nees.py --filter akf with these as --set KEY=VALUE: the own
+# period mean, a detector that raises Q three times higher, sooner, and the leader's input variance (the best
+# ensemble pass of a 16-setting grid on training seeds 1000..1039, R = 1; docs/akf.md section 15)
+CLOSED_LOOP = OWN | {"filter.own_accel": "period-mean", "filter.s_max": 3.0, "filter.rise": 10.0,
+                     "filter.range_input_var": 0.2}
 # --grid NAME: the parameters searched on the training seeds of paper (on top of --grid-base)
 GRIDS = {
     "akf": {"filter.s_min": (0.001, 0.003, 0.01), "filter.s_max": (1.0, 3.0), "filter.rise": (10.0, 30.0),
@@ -115,7 +125,7 @@ def _job(args):
         sc["cov2_r"] = coverage2(tr, s)
         ratio = (truth - tr.x) ** 2 / np.stack([tr.P[:, i, i] for i in range(3)], axis=1)
         ratio[:k0] = np.nan
-        out[row] = (sc, nees(tr, s), ratio, man)
+        out[row] = (sc, nees(tr, s), ratio, man, s.maneuver)
     return out
 
 
@@ -141,7 +151,32 @@ def evaluate(path: str, overrides: dict, seeds: list[int], rows=ROWS, workers: i
         d["cov2_r"] = float(np.mean([s["cov2_r"] for s in scs]))
         for ph, m in (("steady", ~man), ("man", man)):
             d[f"ratio_{ph}"] = [float(np.nanmean(ratio[..., j][m])) for j in range(3)]
+        d["phases"] = phases(ne, res[0][row][4])
         out[row] = d
+    return out
+
+
+def phases(ne: np.ndarray, flag: np.ndarray, T: float = 0.1) -> dict:
+    """Where the ensemble NEES leaves the band, by phase of the leader's script (the same in every run): start-up
+    (t < 2 s), transitions (the 1.5 s after its maneuver flag changes: a ramp starts or ends, unseen by a range-only
+    filter), maneuvering (the rest of a maneuver and 3 s after), steady. Per phase: steps, pass, below, above."""
+    m = ne.shape[0]
+    lo, hi = stats.chi2.ppf(0.025, 3 * m) / m, stats.chi2.ppf(0.975, 3 * m) / m
+    mean = np.nanmean(ne, axis=0)
+    n = len(flag)
+    start = np.arange(n) * T < WARMUP
+    trans = np.zeros(n, dtype=bool)
+    for i in np.flatnonzero(np.diff(flag) != 0) + 1:
+        trans[i: i + int(round(1.5 / T))] = True
+    man = np.zeros(n, dtype=bool)
+    for i in np.flatnonzero(flag != 0):
+        man[i: i + int(round(3.0 / T)) + 1] = True
+    out = {}
+    for name, msk in (("start-up", start), ("transitions", trans & ~start), ("maneuvering", man & ~trans & ~start),
+                      ("steady", ~man & ~trans & ~start)):
+        mm = mean[msk]
+        out[name] = {"steps": int(msk.sum()), "pass": float(np.mean((mm >= lo) & (mm <= hi))),
+                     "below": float(np.mean(mm < lo)), "above": float(np.mean(mm > hi))}
     return out
 
 
@@ -150,7 +185,9 @@ def fmt(row: str, d: dict) -> str:
     return (f"  {row:10s} r {d['rmse_r']:.3f} u {d['rmse_u']:.3f} a {d['rmse_a']:.3f} | NEES pass "
             f"{100 * d['anees_pass']:5.1f}% per-run {100 * d['perrun_pass']:5.1f}% mean {d['anees']:5.2f} | "
             f"cov2 {100 * d['cov2_r']:5.1f}% | e2/s2 steady {rs[0]:.2f}/{rs[1]:.2f}/{rs[2]:.2f} "
-            f"man {rm[0]:.2f}/{rm[1]:.2f}/{rm[2]:.2f}")
+            f"man {rm[0]:.2f}/{rm[1]:.2f}/{rm[2]:.2f}\n             pass by phase (steps: pass, below, above): "
+            + "; ".join(f"{k} ({v['steps']}: {100 * v['pass']:.0f}%, {100 * v['below']:.0f}, {100 * v['above']:.0f})"
+                        for k, v in d["phases"].items()))
 
 
 def _seeds(text: str) -> list[int]:
