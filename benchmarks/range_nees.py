@@ -4,7 +4,7 @@ Run (from the repository root, venv active):
 
     python benchmarks/range_nees.py [--train 1000-1099] [--score 0-99] [--variants shipped,own,...]
                                     [--scenarios paper,val_timing,...] [--rows akf,akf-singer] [--workers 1]
-                                    [--grid NAME --grid-base VARIANT] [--json out.json]
+                                    [--grid NAME --grid-base VARIANT] [--oracle] [--json out.json]
 
 The range-only ``akf`` takes no input: its relative acceleration state holds
 the leader's acceleration, which it cannot see, and the wingman's own, which
@@ -35,7 +35,9 @@ see coming). Issue 12's target: pass >= 70%,
 coverage >= 93%, RMSE no more than 5% worse than the shipped row.
 
 Choose on the training seeds (1000..1099 gives the 100-run band), score on the
-held-out seeds 0..99 (those of ``wingguard filters``).
+held-out seeds 0..99 (those of ``wingguard filters``). ``--oracle`` bounds what
+any maneuver detector could do: a KF whose Q scale follows the plant's own
+maneuver flag (:func:`oracle`).
 """
 
 from __future__ import annotations
@@ -236,6 +238,67 @@ def grid(args, rows: tuple[str, ...]) -> int:
     return 0
 
 
+def _oracle_job(args):
+    """One seed of :func:`oracle`: the KF's NEES per step and RMSE for every (q_lo, q_hi, tail, lead) setting."""
+    seed, settings = args
+    from wingguard.estimation.kf import KalmanFilter
+    from wingguard.estimation.models import q_white_jerk
+    from wingguard.report.filters import FilterTrace
+
+    scn = load_scenario("paper").with_overrides(**OWN)
+    s = own_stream(scn, seed)
+    T, n = s.T, len(s)
+    flag = s.maneuver != 0
+    z, c = s.z.tolist(), s.c.tolist()
+    out = []
+    for q_lo, q_hi, tail, lead in settings:
+        m = flag.copy()
+        for i in np.flatnonzero(flag):
+            m[i: i + int(round(tail / T)) + 1] = True
+        if lead:
+            m = m | np.roll(m, -lead)
+        kf = KalmanFilter(T, q_white_jerk(1.0, T), scn.filter_r, gate_prob=scn.filter.gate_prob, use_input=True)
+        x = np.full((n, 3), np.nan)
+        P = np.full((n, 3, 3), np.nan)
+        for k in range(n):
+            kf.q_scale = q_hi if m[k] else q_lo  # the oracle: the plant's maneuver flag, which no filter has
+            kf.step(None if z[k] != z[k] else z[k], c[k])
+            if kf.initialized:
+                x[k], P[k] = kf.estimate, kf.covariance()
+        tr = FilterTrace(x, P, np.full(n, np.nan))
+        sc = score(tr, s)
+        out.append((nees(tr, s), [sc[f"rmse_{k}"] for k in "rua"]))
+    return out, s.maneuver
+
+
+def oracle(args) -> int:
+    """A bound for any maneuver detector: a white-jerk KF with the own input whose Q scale is set from the plant's
+    maneuver flag (q_hi while the leader maneuvers and ``tail`` s after, from ``lead`` steps before it; q_lo
+    otherwise), which no causal filter has. Training seeds of paper; the settings ranked by NEES pass."""
+    seeds = _seeds(args.train)
+    settings = list(itertools.product((0.01, 0.03, 0.1), (0.3, 1.0, 3.0), (0.0, 1.5, 3.0), (0, 5)))
+    print(f"machine: {cpu_model()}; python {sys.version.split()[0]}; oracle detector on paper, seeds {args.train}, "
+          f"{len(settings)} settings (m^2/s^5, s, steps)", flush=True)
+    jobs = [(sd, settings) for sd in seeds]
+    if args.workers > 1:
+        with ProcessPoolExecutor(max_workers=args.workers) as pool:
+            res = list(pool.map(_oracle_job, jobs))
+    else:
+        res = [_oracle_job(j) for j in jobs]
+    flag = res[0][1]
+    rows = []
+    for j, st in enumerate(settings):
+        ne = np.vstack([r[0][j][0] for r in res])
+        rm = np.mean([r[0][j][1] for r in res], axis=0)
+        ph = phases(ne, flag)
+        rows.append((pass_rate(ne, 3), st, rm, ph))
+    for p, (q_lo, q_hi, tail, lead), rm, ph in sorted(rows, key=lambda r: -r[0]):
+        print(f"  q_lo {q_lo:g} q_hi {q_hi:g} tail {tail:g} lead {lead}: NEES pass {100 * p:5.1f}% | RMSE "
+              f"{rm[0]:.3f} / {rm[1]:.3f} / {rm[2]:.3f} | by phase "
+              + ", ".join(f"{k} {100 * v['pass']:.0f}%" for k, v in ph.items()), flush=True)
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--train", default="1000-1099", help="training seeds N-M (default 1000-1099); 'none' to skip")
@@ -248,7 +311,10 @@ def main(argv=None) -> int:
     ap.add_argument("--grid", choices=sorted(GRIDS), help="grid search GRIDS[NAME] on the training seeds of paper "
                     "(the first --rows row)")
     ap.add_argument("--grid-base", default="own", help="variant the grid starts from (default own)")
+    ap.add_argument("--oracle", action="store_true", help="the oracle-detector bound on the --train seeds of paper")
     args = ap.parse_args(argv)
+    if args.oracle:
+        return oracle(args)
     names = args.variants.split(",")
     scens = args.scenarios.split(",")
     rows = tuple(args.rows.split(","))

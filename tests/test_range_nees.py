@@ -172,3 +172,11 @@ def test_the_benchmark_runs_and_refuses_bad_input(capsys):
     assert "paper / own" in capsys.readouterr().out
     assert range_nees.main(["--variants", "nope"]) == 2
     assert "--variants: unknown nope" in capsys.readouterr().err
+
+
+def test_the_oracle_bound_scores_every_setting(capsys):
+    import range_nees
+
+    assert range_nees.main(["--oracle", "--train", "1000-1000"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("NEES pass") == 54 and "by phase start-up" in out
