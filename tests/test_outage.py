@@ -206,3 +206,23 @@ def test_paper_outage_recovers(seed):
     # without the recovery the same seed never regains (the behaviour issue 12 reported)
     off = summarize(run(scn.with_overrides(**{"control.recover_closing": 0.0}), seed=seed, duration=80.0))
     assert off["formation_regained_s"] is None
+
+
+def test_a_range_only_lost_track_leaves_evade_on_the_radio_speed():
+    """paper at R = 2 m^2, the range-only akf with its own acceleration (docs/akf.md 15), seed 23: two short echoes
+    at the start, an evasion, the wingman falls back beyond reach and its track is lost. A range-only u-hat is a
+    coast then; held as the closing rate it kept EVADE from releasing on the radio range (EVADE from 6.1 s to the
+    end, the wingman stopped 15 m back). With the radio's relative speed for the guard the wingman closes in
+    again and holds the formation."""
+    scn = load_scenario("paper").with_overrides(**{"sensor.noise_var": 2.0, "filter.name": "akf",
+                                                   "filter.range_own_input": True,
+                                                   "filter.own_accel": "period-mean"})
+    rec = run(scn, seed=23, duration=30.0)
+    s = summarize(rec)
+    lines = [e.line() for e in rec.events]
+    assert any("RECOVER -> FORMATION  (echoes back" in ln for ln in lines)
+    assert s["breaches"] == 0 and s["time_in_evade"] < 10.0  # 24.9 s of 30 with the coasted u-hat
+    d = rec.data
+    after = d["t"] >= 8.0  # past the recovery: the leader within the ranger's reach, mostly in formation
+    assert d["r_true"][after].max() < REACH  # 42.8 m with the coasted u-hat
+    assert np.mean(d["mode"][after] == int(Mode.FORMATION)) > 0.6  # 0.74; 0.0 with the coasted u-hat

@@ -27,7 +27,9 @@ The paper's rule, with DESIGN.md section 5's additions:
   over ``horizon`` at the closing rate u_hat (radio-aided), reaches
   r_warn (r_hat is not used while the track is lost: nothing measured it;
   the same rule applies in any mode then, and EVADE is released on the
-  radio range too); RECOVER -> FAILSAFE when the radio goes silent too (then the
+  radio range too; a row whose u_hat does not take the radio's speed gets
+  the radio's relative speed from the firmware as u then, its u_hat being
+  a coast); RECOVER -> FAILSAFE when the radio goes silent too (then the
   wingman holds: slows to the failsafe speed, heading held).
 * An echo timeout is information: the leader is beyond the ranger's reach
   or not in its cone. Outside FORMATION or with the track lost, after
