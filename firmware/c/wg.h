@@ -142,8 +142,17 @@ extern WG_XDATA wg_out_t wg_out;
 void wg_init(void);
 /* during the echo wait: radio aids (c, zu) and the bearing to the leader */
 void wg_aids(void);
-/* echo in -> duty out: the critical path after the echo */
-void wg_on_echo(void);
+/* echo in -> duty out: the critical path after the echo; 0 if abandoned (wg_stop) */
+uint8_t wg_on_echo(void);
+
+/* Set by the echo's interrupt while the no-echo branch is computed ahead (wg_main.c; 0 in the vector
+ * harness): the compute checks it between its steps and returns early, the caller restores the state
+ * and computes the cycle on the echo. */
+#ifdef __SDCC
+extern volatile __data uint8_t wg_stop;
+#else
+extern volatile uint8_t wg_stop;
+#endif
 /* after the duties are out: layer for this cycle, predict for the next */
 void wg_background(void);
 
@@ -185,9 +194,19 @@ float wg_pade(float x);  /* e^x for |x| <~ 1: the (2,2) Pade approximant (wg_akf
 /* the calibrated radio aids (docs/akf.md section 10.4) replace wg_aids.c's radio_aids: wg_akf.c, on its
  * float machine (LeaderZOH, the turn, the split c / c_out, the bearing's speed variance) */
 void wg_own_mean(float v_read, float x_tof);  /* own_accel = "period-mean": the held c after the command */
+#if WG_PRE
+/* the leader's part of the aids for the frame in wg_in's leader fields, ahead of the echo (bit for bit what the
+ * echo path would compute; kept for that frame, cycle and LeaderZOH state); due: not yet computed for them */
+void wg_radio_pre(int32_t age_ms);
+uint8_t wg_radio_pre_due(uint32_t leader_ms);
+void wg_radio_pre_reset(void);  /* a new cycle: nothing computed ahead for it yet */
+extern WG_XDATA uint32_t wg_now_ms;  /* ms, this cycle's t = k T (wg_cycle.c) */
+#endif
 #endif
 float wg_clamp(float v, float lo, float hi);  /* (wg_control.c) */
 
+/* n (1..255) bytes from XRAM to XRAM (wg_cycle.c): memcpy's bytes at a quarter of its time */
+void wg_xcopy(WG_XDATA void *dst, const WG_XDATA void *src, uint8_t n);
 /* state copies for the compute-ahead of the no-echo branch: 0 saves, 1 restores */
 void wg_xfer(WG_XDATA void *live, WG_XDATA void *saved, uint8_t n, uint8_t restore);
 void wg_akf_save(uint8_t restore);

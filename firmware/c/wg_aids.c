@@ -32,6 +32,8 @@ uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
     dy = wg_in.ly + wg_in.lspeed * sh * age - wg_in.y;
     wg_d2 = dx * dx + dy * dy;
     wg_beta = wg_d2 > 1.0f ? atan2f(dy, dx) : wg_in.heading;
+    if (wg_stop)
+        return 0;  /* abandoned (computed ahead, the echo came): the caller restores the state */
     if (age_ms > WG_AID_TIMEOUT_MS) {
         *c = -wg_in.own_accel;
         return 0;
@@ -41,6 +43,8 @@ uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
         vl = 0.0f;
     cl = cosf(h - wg_beta);
     sl = sinf(h - wg_beta);
+    if (wg_stop)
+        return 0;
     cw = cosf(wg_in.heading - wg_beta);
     sw = sinf(wg_in.heading - wg_beta);
     *zu = vl * cl - wg_in.own_speed * cw;

@@ -93,22 +93,26 @@ static __code const float VK2[] = {
     WG_R_U, WG_POS_VAR, 0.0f, WG_INV_T,
 };
 #endif
+#if WG_CALIB || WG_JUMP
+struct zoh {                            /* firmware.aids.LeaderZOH's state */
+    float e, w, an, dv, am;             /* the gap at the newest stamp, yaw rate; at(age): a now, dv, a mean */
+    float h, spare, cmd;                /* its heading and command (copied as S's lh, ls, la) */
+    uint32_t t_ms;                      /* its stamp */
+    uint8_t valid, pad[3];
+};
+#endif
 struct vregs {
     float t[KT];                        /* temporaries */
     float k[NK];                        /* constants */
     wg_akf_t f;                         /* the filter (its floats from register FX0 on) */
 #if WG_CALIB || WG_JUMP
     uint8_t pad;                        /* the registers below start on a float */
-    struct {                            /* firmware.aids.LeaderZOH (not reset with the filter) */
-        float e, w, an, dv, am;         /* the gap at the newest stamp, yaw rate; at(age): a now, dv, a mean */
-        float h, spare, cmd;            /* its heading and command (copied as S's lh, ls, la) */
-        uint32_t t_ms;                  /* its stamp */
-        uint8_t valid, pad[3];
-    } z;
+    struct zoh z;                       /* firmware.aids.LeaderZOH (not reset with the filter) */
     struct {                            /* this cycle's inputs of the programs (sources only) */
         float lx, ly, lh, ls, la, x, y, hd, os, oa, ra;  /* wg_in's lx .. r_aid, in its order */
         float age, ch, sh, beta, cl, sl, cw, sw;  /* age s, the line of sight's cosines and sines */
         float vl, vr, vread, xtof;      /* own_mean: the new wheel targets (wg_out's order), the read, tof/tau */
+        float pdx, pdy, pvl, ph;        /* the leader's part (aids_leader): its position, speed, heading now */
     } s;
     float k2[sizeof VK2 / sizeof(float)];
 #endif
@@ -163,6 +167,10 @@ static WG_XDATA struct vregs V;
 #define SVR RG(s.vr)
 #define SVREAD RG(s.vread)
 #define SXTOF RG(s.xtof)
+#define SPDX RG(s.pdx)
+#define SPDY RG(s.pdy)
+#define SPH RG(s.ph)
+#define SPVL RG(s.pvl)
 #endif
 #define VR ((WG_XDATA float *)&V)
 /* one instruction: d = a OP b */
@@ -344,6 +352,7 @@ static void decay(int16_t ms)
  * (at most 8) taken with its command: e = e D(T) + cmd T each, then e D(rest). Returns the steps taken. */
 static __code const uint8_t ZSTEP[] = {MUL(RT0, RT0, KZDT), MUL(RT1, ZCMD, KT), ADD(RT0, RT0, RT1)};
 static __code const uint8_t ZREST[] = {MUL(RT0, RT0, RT1)};
+static WG_XDATA int16_t carry_rest;  /* span - n T: what carry left after its steps */
 static uint8_t carry(int16_t span)
 {
     uint8_t n = 0;
@@ -352,6 +361,7 @@ static uint8_t carry(int16_t span)
         span -= WG_T_MS;
         n++;
     }
+    carry_rest = span;
     if (span) {  /* else e D(0) = e */
         decay(span);
         VM(ZREST);
@@ -384,18 +394,18 @@ static int16_t ms16(int32_t ms)
  *   vl = v_L + dv (>= 0 if v_L is), h = theta_L + w age (after the bearing), zu = vl cl - v_W cw,
  *   vt = vl sl - v_W sw, geo = vt^2 / r, c = a cl - a_W cw + geo - vl w sl,  (a: the mean over the period
  *   with input_split, else a_now), c_out = c + (a_now - a_mean) cl, R_u = R_U + POS_VAR vt^2 / r^2.
- * Registers: RT7 vl, RT6 zu, RT5 vt, RT4 geo, RT3 R_u, RT0 h then c; RT5 c_out (after vt). */
-static __code const uint8_t AID1[] = {
+ * Registers: V.s.pvl vl and V.s.ph h (aids_leader), RT6 zu, RT5 vt then c, RT4 geo, RT3 R_u, RT0 c_out. */
+static __code const uint8_t AID1_L[] = {  /* the leader's part: vl (RT6), h (RT7) */
 #if WG_ZOH
-    ADD(RT7, SLS, ZDV), MUL(RT0, ZW, SAGE), ADD(RT0, SLH, RT0),
+    ADD(RT6, SLS, ZDV), MUL(RT7, ZW, SAGE), ADD(RT7, SLH, RT7),
 #else
-    MUL(RT7, SLA, SAGE), ADD(RT7, SLS, RT7), ADD(RT0, SLH, KZERO),
+    MUL(RT6, SLA, SAGE), ADD(RT6, SLS, RT6), ADD(RT7, SLH, KZERO),
 #endif
-    SUB(RT1, RT0, SBETA), SUB(RT2, SHD, SBETA),  /* theta_L - beta, theta_W - beta */
 };
+static __code const uint8_t AID1[] = {SUB(RT1, SPH, SBETA), SUB(RT2, SHD, SBETA)};  /* theta_L - beta, theta_W - beta */
 static __code const uint8_t AID2[] = {
-    MUL(RT1, RT7, SCL), MUL(RT2, SOS, SCW), SUB(RT6, RT1, RT2),
-    MUL(RT1, RT7, SSL), MUL(RT2, SOS, SSW), SUB(RT5, RT1, RT2),
+    MUL(RT1, SPVL, SCL), MUL(RT2, SOS, SCW), SUB(RT6, RT1, RT2),
+    MUL(RT1, SPVL, SSL), MUL(RT2, SOS, SSW), SUB(RT5, RT1, RT2),
 };
 static __code const uint8_t AIDGEO[] = {  /* r_aid > 1: one division, 1/r in RT2 */
     DIV(RT2, K1, SRA), MUL(RT1, RT5, RT5), MUL(RT4, RT1, RT2),
@@ -409,39 +419,45 @@ static __code const uint8_t AID3[] = {
 #else
     MUL(RT1, SLA, SCL),
 #endif
-    MUL(RT2, SOA, SCW), SUB(RT1, RT1, RT2), ADD(RT1, RT1, RT4), MUL(RT2, RT7, ZW), MUL(RT2, RT2, SSL),
-    SUB(RT0, RT1, RT2),
+    MUL(RT2, SOA, SCW), SUB(RT1, RT1, RT2), ADD(RT1, RT1, RT4), MUL(RT2, SPVL, ZW), MUL(RT2, RT2, SSL),
+    SUB(RT5, RT1, RT2),
 #if WG_SPLIT
-    SUB(RT1, ZAN, ZAM), MUL(RT1, RT1, SCL), ADD(RT5, RT0, RT1),
+    SUB(RT1, ZAN, ZAM), MUL(RT1, RT1, SCL), ADD(RT0, RT5, RT1),
 #else
-    ADD(RT5, RT0, KZERO),
+    ADD(RT0, RT5, KZERO),
 #endif
 };
 
-/* the line of sight: dx, dy (RT1, RT2) to the broadcast position extrapolated over the age, d2 (RT3) */
+/* the line of sight: the broadcast position extrapolated over the age (RT1, RT2: the leader's part), then
+ * dx, dy (RT1, RT2) from the own fix and d2 (RT3); the same operations in the same order as one program */
+static __code const uint8_t LOS_L[] = {
+    MUL(RT1, SLS, SCH), MUL(RT1, RT1, SAGE), ADD(RT1, SLX, RT1),
+    MUL(RT2, SLS, SSH), MUL(RT2, RT2, SAGE), ADD(RT2, SLY, RT2),
+};
 static __code const uint8_t LOS[] = {
-    MUL(RT1, SLS, SCH), MUL(RT1, RT1, SAGE), ADD(RT1, SLX, RT1), SUB(RT1, RT1, SX),
-    MUL(RT2, SLS, SSH), MUL(RT2, RT2, SAGE), ADD(RT2, SLY, RT2), SUB(RT2, RT2, SY),
-    MUL(RT3, RT1, RT1), MUL(RT4, RT2, RT2), ADD(RT3, RT3, RT4),
+    SUB(RT1, SPDX, SX), SUB(RT2, SPDY, SY), MUL(RT3, RT1, RT1), MUL(RT4, RT2, RT2), ADD(RT3, RT3, RT4),
 };
 
-uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
+/* cs[0] = cosf(x), cs[1] = sinf(x): one call site instead of two (flash) */
+static void cossin(WG_XDATA float *cs, float x)
 {
-    (void)c;
-    (void)zu;  /* always wg_out.aid_c, aid_zu (wg_cycle.c) */
-    memcpy((void *)&V.s.lx, (void *)&wg_in.lx, 11 * sizeof(float));
-    V.s.cw = 1.0f;  /* stale: c = -a_W */
-    wg_out.aid_ru = WG_R_U;
-    if (!leader)
-        goto stale;
-    /* the line of sight as wg_aids.c has it (the autopilot's bearing too) */
+    cs[0] = cosf(x);
+    cs[1] = sinf(x);
+}
+
+/* The leader's part of the aids, from V.s.lx .. la (its frame) and age_ms alone: the extrapolated position,
+ * LeaderZOH's observe of a newer frame and at(age), the speed and heading now (V.s.pdx .. ph, V.z). It runs
+ * on the echo path, or ahead of it in the echo wait (wg_radio_pre) once a frame is in: the same operations
+ * on the same operands, so the same bits either way. Returns early if wg_stop. */
+static WG_XDATA int32_t age_ms;  /* aids_leader's argument (a static: flash) */
+static void aids_leader(void)
+{
     V.s.age = (float)(age_ms < WG_AID_TIMEOUT_MS ? age_ms : WG_AID_TIMEOUT_MS) * 0.001f;
-    V.s.ch = cosf(V.s.lh);
-    V.s.sh = sinf(V.s.lh);
-    VM(LOS);
-    wg_d2 = V.t[RT3];
-    wg_beta = wg_d2 > 1.0f ? atan2f(V.t[RT2], V.t[RT1]) : wg_in.heading;
-    V.s.beta = wg_beta;
+    cossin(&V.s.ch, V.s.lh);  /* ch, sh */
+    VM(LOS_L);
+    wg_xcopy(&V.s.pdx, &V.t[RT1], 2 * sizeof(float));  /* pdx, pdy */
+    if (wg_stop)
+        return;
 #if WG_ZOH
     if (!V.z.valid || wg_in.leader_ms != V.z.t_ms) {  /* a newer leader frame: observe it */
         if (!V.z.valid) {
@@ -461,11 +477,11 @@ uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
         }
         V.z.valid = 1;
         V.z.t_ms = wg_in.leader_ms;
-        memcpy((void *)&V.z.h, (void *)&V.s.lh, 3 * sizeof(float));  /* heading, (speed), command */
+        wg_xcopy(&V.z.h, &V.s.lh, 3 * sizeof(float));  /* heading, (speed), command */
     }
 #endif
-    if (age_ms > WG_AID_TIMEOUT_MS)
-        goto stale;
+    if (age_ms > WG_AID_TIMEOUT_MS || wg_stop)
+        return;
 #if WG_ZOH
     {
         int16_t a = ms16(age_ms), to;
@@ -474,19 +490,90 @@ uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
         n = carry(a);
         V.z.am = V.t[RT1];  /* D(rest), rest = a - n T: also D(T - to), the second factor of e_end */
         V.t[RT4] = (float)n;
-        to = (int16_t)(n + 1) * WG_T_MS - a;  /* = T - rest (at most 5 steps: fresh, a <= 500 ms) */
+        to = WG_T_MS - carry_rest;  /* (n + 1) T - a, without a multiplication (at most 5 steps: a <= 500 ms) */
         decay(to);
         VM(ZAT1);
         VM(ZAT2);
     }
 #endif
+    VM(AID1_L);
+    if (V.t[RT6] < 0.0f && V.s.ls >= 0.0f)
+        V.t[RT6] = 0.0f;
+    wg_xcopy(&V.s.pvl, &V.t[RT6], 2 * sizeof(float));  /* pvl, ph */
+}
+
+#if WG_PRE
+/* aids_leader computed ahead in the echo wait for the frame in wg_in's leader fields, LeaderZOH left as it was:
+ * its new state kept in zp; pre says for which frame (this cycle's: wg_radio_pre_reset at each cycle's start) */
+static WG_XDATA struct zoh zp, zb;
+static WG_XDATA struct {
+    uint32_t leader_ms;
+    uint8_t done;
+} pre;
+
+void wg_radio_pre(int32_t age)
+{
+    age_ms = age;
+    pre.done = 0;
+    wg_xcopy(&V.s.lx, &wg_in.lx, 5 * sizeof(float));  /* lx, ly, lh, ls, la */
+    wg_xcopy(&zb, &V.z, sizeof zb);
+    aids_leader();
+    wg_xcopy(&zp, &V.z, sizeof zp);
+    wg_xcopy(&V.z, &zb, sizeof zb);
+    if (wg_stop)
+        return;  /* the echo came: incomplete, the echo path computes it */
+    pre.leader_ms = wg_in.leader_ms;
+    pre.done = 1;
+}
+
+uint8_t wg_radio_pre_due(uint32_t leader_ms)
+{
+    return !pre.done || pre.leader_ms != leader_ms;
+}
+
+void wg_radio_pre_reset(void)
+{
+    pre.done = 0;
+}
+#endif
+
+uint8_t wg_radio_aids(uint8_t leader, int32_t age, float *c, float *zu)
+{
+    (void)c;
+    (void)zu;  /* always wg_out.aid_c, aid_zu (wg_cycle.c) */
+    age_ms = age;
+    wg_xcopy(&V.s.lx, &wg_in.lx, 11 * sizeof(float));
+    V.s.cw = 1.0f;  /* stale: c = -a_W */
+    wg_out.aid_ru = WG_R_U;
+    if (!leader)
+        goto stale;
+#if WG_PRE
+    if (!wg_radio_pre_due(wg_in.leader_ms)) {
+        wg_xcopy(&V.z, &zp, sizeof zp);  /* computed ahead for this frame: LeaderZOH's new state; V.s in place */
+        if (wg_stop)
+            return 0;
+    } else
+#endif
+    {
+#if WG_PRE
+        pre.done = 0;  /* V.s's leader part is about to hold another frame's */
+#endif
+        aids_leader();
+        if (wg_stop)
+            return 0;  /* abandoned (wg_stop): the caller restores the state */
+    }
+    /* the line of sight as wg_aids.c has it (the autopilot's bearing too) */
+    VM(LOS);
+    wg_d2 = V.t[RT3];
+    wg_beta = wg_d2 > 1.0f ? atan2f(V.t[RT2], V.t[RT1]) : wg_in.heading;
+    V.s.beta = wg_beta;
+    if (age_ms > WG_AID_TIMEOUT_MS)
+        goto stale;
     VM(AID1);
-    if (V.t[RT7] < 0.0f && wg_in.lspeed >= 0.0f)
-        V.t[RT7] = 0.0f;
-    V.s.cl = cosf(V.t[RT1]);
-    V.s.sl = sinf(V.t[RT1]);
-    V.s.cw = cosf(V.t[RT2]);
-    V.s.sw = sinf(V.t[RT2]);
+    cossin(&V.s.cl, V.t[RT1]);  /* cl, sl */
+    if (wg_stop)
+        return 0;
+    cossin(&V.s.cw, V.t[RT2]);  /* cw, sw */
     VM(AID2);
     if (V.s.ra > 1.0f) {
         VM(AIDGEO);
@@ -495,10 +582,10 @@ uint8_t wg_radio_aids(uint8_t leader, int32_t age_ms, float *c, float *zu)
         V.t[RT3] = V.k2[11];    /* R_u = speed_var */
     }
     VM(AID3);
-    wg_out.aid_zu = V.t[RT6];
-    wg_out.aid_c = V.t[RT0];
-    wg_out.aid_c_out = V.t[RT0];
+    wg_xcopy(&wg_out.aid_c, &V.t[RT5], 2 * sizeof(float));  /* aid_c, aid_zu <- c (RT5), zu (RT6) */
 #if WG_C_OUT
+    wg_out.aid_c_out = V.t[RT0];
+#else
     wg_out.aid_c_out = V.t[RT5];
 #endif
 #if WG_BEARING
@@ -526,8 +613,8 @@ void wg_own_mean(float v_read, float x_tof)
 {
     V.s.vread = v_read;
     V.s.xtof = x_tof;
-    memcpy((void *)&V.s.os, (void *)&wg_in.own_speed, 2 * sizeof(float));  /* v_t, a_W */
-    memcpy((void *)&V.s.vl, (void *)&wg_out.vl, 2 * sizeof(float));       /* the new wheel targets */
+    wg_xcopy(&V.s.os, &wg_in.own_speed, 2 * sizeof(float));  /* v_t, a_W */
+    wg_xcopy(&V.s.vl, &wg_out.vl, 2 * sizeof(float));       /* the new wheel targets */
     VM(OWN1);
     vm(PADE2, 7);
     VM(OWN2);
@@ -573,11 +660,13 @@ static void censored_update(void)
     VM(TOBIT_S);
     V.t[RT1] = wg_root(V.t[RT0]);
     VM(TOBIT_A);
-    if (V.t[RT3] < -0.5f)  /* a^2 > 64 */
+    if (V.t[RT3] < -0.5f || wg_stop)  /* a^2 > 64; or abandoned (wg_stop: computed ahead, the echo came) */
         return;
     V.t[RT3] = wg_pade(V.t[RT3]);
     V.t[RT4] = fabsf(V.t[RT2]);
     VM(TOBIT_E);
+    if (wg_stop)
+        return;
     vm(V.t[RT2] < 0.0f ? TOBIT_KM : TOBIT_KP, 1);
     VM(TOBIT_UPD);
 }
@@ -653,6 +742,8 @@ uint8_t wg_akf_update(uint8_t have_z, float z, float c, uint8_t have_zu, float z
     else if (wg_in.flags & WG_IN_TIMEOUT)
         censored_update();
 #endif
+    if (wg_stop)
+        return 1;  /* abandoned: the caller restores the state */
     if (have_zu)  /* speed: H = e_1, c = column 1 of P; gated like a range outlier */
         F.rejected_u = gated_update(1, zu, WG_RU, &F.consecutive_u);
     return 1;

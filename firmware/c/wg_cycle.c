@@ -18,7 +18,8 @@
 #include "wg.h"
 
 static WG_XDATA uint32_t k;              /* cycle counter */
-static WG_XDATA uint32_t now_ms;         /* ms, this cycle's start (k T) */
+WG_XDATA uint32_t wg_now_ms;             /* ms, this cycle's start (k T) */
+#define now_ms wg_now_ms
 static WG_XDATA struct {
     uint32_t last_range_ms;  /* ms, last accepted range (boot counts as news) */
     uint8_t run_layer;       /* the filter ran an update this cycle */
@@ -26,6 +27,11 @@ static WG_XDATA struct {
 #define last_range_ms cy.last_range_ms
 #define run_layer cy.run_layer
 WG_XDATA uint8_t wg_timeouts, s_timeouts;  /* echo timeouts in a row, this cycle's included */
+#ifdef __SDCC
+volatile __data uint8_t wg_stop;
+#else
+volatile uint8_t wg_stop;
+#endif
 
 void wg_init(void)
 {
@@ -50,11 +56,16 @@ void wg_aids(void)
     WG_PHASE(WG_PH_AIDS);
     age_ms = (int32_t)(now_ms - wg_in.leader_ms);
     wg_out.aid_fresh = wg_radio_aids(wg_in.flags & WG_IN_LEADER, age_ms, &wg_out.aid_c, &wg_out.aid_zu);
+    if (wg_stop)
+        return;
     WG_PHASE(WG_PH_BEARING);
     wg_ap_bearing(wg_in.flags & WG_IN_LEADER);
 }
 
-void wg_on_echo(void)
+#if WG_CALIB && WG_PRE
+#endif
+
+uint8_t wg_on_echo(void)
 {
     uint32_t t_ms;
     int32_t age_ms, radio_age_ms;
@@ -66,6 +77,8 @@ void wg_on_echo(void)
     else if (wg_timeouts < 255)
         wg_timeouts++;
     run_layer = wg_akf_update(wg_in.flags & WG_IN_Z, wg_in.z, wg_in.c, wg_in.flags & WG_IN_ZU, wg_in.zu);
+    if (wg_stop)
+        return 0;
     wg_akf_estimate();
     if ((wg_in.flags & WG_IN_Z) && !wg_out.rejected)
         last_range_ms = now_ms;
@@ -80,14 +93,19 @@ void wg_on_echo(void)
     mode = wg_guard_mode();
     wg_out.mode = mode;
     wg_out.event = ev;
+    if (wg_stop)
+        return 0;
 
     WG_PHASE(WG_PH_AUTOPILOT);
     /* age in s; slightly negative if the frame came during the echo wait */
     wg_ap_command(mode, ev, leader, (float)age_ms * 0.001f);
+    if (wg_stop)
+        return 0;
 
     WG_PHASE(WG_PH_MIX);
     wg_mix(wg_out.v, wg_out.w);
     wg_out.k = k;
+    return 1;
 }
 
 void wg_background(void)
@@ -101,14 +119,28 @@ void wg_background(void)
     wg_akf_predict();
     k++;
     now_ms += WG_T_MS;
+#if WG_CALIB && WG_PRE
+    wg_radio_pre_reset();  /* computed ahead for the last cycle's age: not this one's */
+#endif
+}
+
+/* n (1..255) bytes XRAM to XRAM through __xdata pointers: ~25 CIP-51 clocks a byte, where memcpy's generic
+ * pointers cost ~100 (a __gptrget and a __gptrput call per byte); the same bytes */
+void wg_xcopy(WG_XDATA void *dst, const WG_XDATA void *src, uint8_t n)
+{
+    WG_XDATA uint8_t *d = (WG_XDATA uint8_t *)dst;
+    const WG_XDATA uint8_t *s = (const WG_XDATA uint8_t *)src;
+    do {
+        *d++ = *s++;
+    } while (--n);
 }
 
 void wg_xfer(WG_XDATA void *live, WG_XDATA void *saved, uint8_t n, uint8_t restore)
 {
     if (restore)
-        memcpy(live, saved, n);
+        wg_xcopy(live, saved, n);
     else
-        memcpy(saved, live, n);
+        wg_xcopy(saved, live, n);
 }
 
 void wg_cycle_save(uint8_t restore)

@@ -88,7 +88,7 @@ static void own_motion(void)
     wg_in.own_accel = e;
 }
 
-uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile __data uint8_t *abort)
+uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav)
 {
     uint8_t have_z, was_valid;
     float z, vl, vr;
@@ -106,7 +106,7 @@ uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile
         wg_in.flags |= WG_IN_LEADER;
         /* leader_ms, lx, ly, lheading, lspeed, laccel <- t_ms, x, y, heading, speed, accel: the same
          * 24 bytes in the same order in both records (checked below), one copy instead of six */
-        memcpy((void *)&wg_in.leader_ms, (void *)&wg_leader.t_ms, sizeof(uint32_t) + 5 * sizeof(float));
+        wg_xcopy(&wg_in.leader_ms, &wg_leader.t_ms, sizeof(uint32_t) + 5 * sizeof(float));
     }
     /* 3. encoders (counts over the period), heading, position */
     n = nav->enc_left - enc_l;
@@ -125,8 +125,10 @@ uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile
     z = have_z ? (float)echo_ticks * WG_RANGE_PER_COUNT : 0.0f;
     was_valid = wg_out.valid;  /* the filter ran before this cycle */
     wg_in.r_aid = was_valid ? wg_out.r : z;
+    if (wg_stop)
+        return 0;
     wg_aids();       /* radio aids c, zu and the bearing, on the chip */
-    if (abort && *abort)
+    if (wg_stop)
         return 0;    /* computed ahead, and the echo came meanwhile: the caller restores the state */
     wg_in.c = wg_out.aid_c;
     wg_in.zu = wg_out.aid_zu;
@@ -172,7 +174,8 @@ uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile
     if (have_z)
         wg_in.flags |= WG_IN_Z;
     wg_in.z = z;
-    wg_on_echo();    /* update, guard, autopilot, mixing */
+    if (!wg_on_echo())  /* update, guard, autopilot, mixing */
+        return 0;
     cmd_l = wg_out.vl;
     cmd_r = wg_out.vr;
     return 1;
@@ -196,6 +199,18 @@ void wg_fw_background(void)
     t_ms += WG_T_MS;
 }
 
+void wg_fw_pre(void)
+{
+#if WG_CALIB && WG_PRE
+    /* the frame the cycle would take now: the same copy as wg_fw_cycle's step 2 (which writes wg_in's leader
+     * fields again before they are read; a restore after the compute-ahead rewinds them too) */
+    if (wg_leader.valid && wg_radio_pre_due(wg_leader.t_ms)) {
+        wg_xcopy(&wg_in.leader_ms, &wg_leader.t_ms, sizeof(uint32_t) + 5 * sizeof(float));
+        wg_radio_pre((int32_t)(wg_now_ms - wg_in.leader_ms));  /* at this cycle's age, as wg_aids */
+    }
+#endif
+}
+
 static float nanf32(void)
 {
     union { uint32_t u; float f; } v;
@@ -211,14 +226,14 @@ void wg_log_cycle(WG_XDATA WG_VOLATILE wg_log_t *log)
     log->c = wg_in.c;
     log->zu = (wg_in.flags & WG_IN_ZU) ? wg_in.zu : nanf32();
     if (wg_out.valid) {
-        memcpy((void *)&log->r, (void *)&wg_out.r, 4 * sizeof(float));  /* r, u, a, var_r */
+        wg_xcopy((WG_XDATA void *)&log->r, &wg_out.r, 4 * sizeof(float));  /* r, u, a, var_r */
     } else {
         uint8_t i;
         for (i = 0; i < 6; i++)
             (&log->r)[i] = nanf32();  /* r, u, a, var_r, var_u, var_a */
     }
-    memcpy((void *)&log->v_cmd, (void *)&wg_out.v, 2 * sizeof(float));   /* v, omega */
-    memcpy((void *)&log->duty_left, (void *)&wg_out.dl, 2 * sizeof(float));  /* duties */
+    wg_xcopy((WG_XDATA void *)&log->v_cmd, &wg_out.v, 2 * sizeof(float));   /* v, omega */
+    wg_xcopy((WG_XDATA void *)&log->duty_left, &wg_out.dl, 2 * sizeof(float));  /* duties */
     log->radio_age_ms = (wg_in.flags & WG_IN_LEADER) ? (int32_t)(t_ms - wg_in.leader_ms) : WG_RADIO_AGE_NEVER;
     if (wg_in.flags & WG_IN_Z)
         f |= WG_LOG_Z;

@@ -45,12 +45,10 @@ uint16_t wg_crc16(const WG_XDATA uint8_t *p, uint8_t len);
 
 /* the cycle, after the echo (steps 1-6 of WingmanFirmware.cycle, up to the duties) */
 void wg_fw_init(void);
-/* returns 0 if *abort (the echo flag, when computing ahead) was set after the aids: state to restore */
-#ifndef __SDCC
-#define __data
-#endif
-uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav, volatile __data uint8_t *abort);
+/* returns 0 if wg_stop (the echo, when computing ahead) was set meanwhile: state to restore */
+uint8_t wg_fw_cycle(uint32_t echo_ticks, const WG_XDATA wg_mbox_t *nav);
 void wg_fw_background(void);
+void wg_fw_pre(void);  /* in the echo wait: the aids' leader part for the newest frame, if due (WG_PRE) */
 void wg_fw_save(uint8_t restore);  /* all state the cycle changes: 0 saves, 1 restores */
 void wg_log_cycle(WG_XDATA WG_VOLATILE wg_log_t *log);
 

@@ -60,6 +60,7 @@ void int0_isr(void) __interrupt(0)   /* echo fell */
     echo_count = ((uint32_t)t0_hi << 16) | ((uint16_t)TH0 << 8) | TL0;
     echo_head = rx_head;
     echo_done = 1;
+    wg_stop = 1;  /* if the no-echo branch is being computed ahead: abandon it at its next step */
 }
 
 void t0_isr(void) __interrupt(1)     /* echo longer than 65536 counts */
@@ -293,6 +294,7 @@ void main(void)
         TF0 = 0;
         t0_hi = 0;
         echo_done = 0;
+        wg_stop = 0;
         IE0 = 0;
         TR0 = 1;
         c0 = TL2;
@@ -314,25 +316,38 @@ void main(void)
          * this cycle's prediction (the echo, if it comes meanwhile, is held by Timer0) ---- */
         wg_fw_background();
         check_in();
+        /* the state the cycle changes, copied now for the no-echo branch computed ahead (it is the same
+         * at the ahead point: nothing in the echo wait changes it), so that the branch does not copy it */
+        wg_fw_save(0);
         WG_PHASE(WG_MARK_WAIT);
         /* ---- echo wait: parse the UART meanwhile ---- */
         ahead = 0;
-        while (!echo_done && (uint16_t)((uint16_t)now_tick() - trig_tick) < WG_ECHO_TIMEOUT_MS) {
+        for (;;) {
+            uint16_t waited = (uint16_t)now_tick() - trig_tick;
+            if (echo_done || waited >= WG_ECHO_TIMEOUT_MS)
+                break;
             check_in();
             parse_until(rx_head, t_judge);
-            if (!ahead && !echo_done && (uint16_t)((uint16_t)now_tick() - trig_tick) >= WG_AHEAD_MS) {
+            if (ahead)
+                continue;
+#if WG_CALIB && WG_PRE
+            /* the aids' leader part for the newest frame, ahead of the echo (abandoned if the echo comes
+             * meanwhile); none in the last WG_PRE_MS before the ahead point, which it would delay */
+            if (waited < WG_AHEAD_MS - WG_PRE_MS)
+                wg_fw_pre();
+#endif
+            if (!echo_done && (uint16_t)((uint16_t)now_tick() - trig_tick) >= WG_AHEAD_MS) {
                 /* No echo yet, WG_AHEAD_MS after the trigger: compute the no-echo branch now, on
                  * the mailbox and the radio state of this moment, so that the timeout only has to
                  * write the duties (the 2 ms after a 98 ms timeout hold no compute). If an echo
                  * still comes, the state is restored and the cycle computed on it. */
                 WG_PHASE(WG_MARK_AHEAD);
                 EA = 0;
-                nav = wg_mbox;
+                wg_xcopy(&nav, (WG_XDATA void *)&wg_mbox, sizeof nav);
                 EA = 1;
-                wg_fw_save(0);
                 ahead = 1;
-                if (!wg_fw_cycle(0, &nav, &echo_done)) {
-                    wg_fw_save(1);  /* the echo came during the aids: abandoned, state restored */
+                if (!wg_fw_cycle(0, &nav)) {
+                    wg_fw_save(1);  /* the echo came meanwhile: abandoned at the next step, state restored */
                     ahead = 0;
                 }
                 check_in();
@@ -373,11 +388,12 @@ void main(void)
         if (!ahead) {
             /* ---- the mailbox, once ---- */
             EA = 0;
-            nav = wg_mbox;
+            wg_xcopy(&nav, (WG_XDATA void *)&wg_mbox, sizeof nav);  /* nav = wg_mbox, a quarter of memcpy's time */
             EA = 1;
             check_in();
             /* ---- compute up to the duties ---- */
-            wg_fw_cycle(echo_ticks, &nav, 0);
+            wg_stop = 0;  /* not abandoned: the echo's interrupt is off (EX0 = 0) */
+            wg_fw_cycle(echo_ticks, &nav);
         }
         set_duty(wg_out.dl, wg_out.dr);
         P3_0 = wg_out.mode == WG_FAILSAFE;

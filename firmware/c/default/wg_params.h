@@ -58,6 +58,8 @@
 #define WG_OWN_MEAN 0
 #define WG_C_OUT 0
 #define WG_JUMP 0
+#define WG_PRE 0
+#define WG_PRE_MS 2
 #define WG_JUMP_K 0.0f
 #define WG_SV 4.0f
 #define WG_ZOH_DT 0.513423f

@@ -38,12 +38,15 @@ CLOCKS = {"22.1184M": (22_118_400, True), "16M": (16_000_000, False)}
 DEFAULT_CLOCK = "22.1184M"
 BAUD_TOLERANCE = 0.02  # a UART frame tolerates about +-2 % (half a bit over 10 bits, both ends)
 WD_CHECKIN_MS = 30     # the timebase services the watchdog only within this long of a check-in
-# CIP-51 clocks the no-echo branch may take when computed ahead of the echo timeout: the measured
-# worst (`wingguard mcu-budget`, flight image, UART saturated at 115200 Bd: 144,853) plus 10 %;
-# the branch starts that long before the timeout (rounded up to whole ms). With the Tobit update of a
-# timeout (akf-radio-tobit, paper's) the branch measures 197,583 and ends ~0.9 ms after the timeout, inside
-# the period (docs/mcu.md F.3): the point is kept, since moving it earlier makes more echoes late
-AHEAD_CLOCKS = 160_000
+# CIP-51 clocks the no-echo branch may take when computed ahead of the echo timeout: the branch starts
+# that long before the timeout, rounded up to whole ms. The measured worst (`wingguard mcu-budget
+# --flight-cycles 40`, flight image, UART saturated at 115200 Bd) plus 5 % or more: `paper`'s image 162,477
+# (7.35 ms: its 8 ms lead; 197,583 before the state copy moved into the echo wait, docs/mcu.md F.3), the
+# calibrated inputs' 194,259 (8.78 ms; 239,163 before) plus ~14,000 for the two sines of a turning
+# leader's heading, which the straight 40 cycles do not take: 10 ms. An echo after the point is taken
+# all the same (the branch is abandoned at its next step and the state restored, ~1 ms).
+AHEAD_CLOCKS = 176_000
+AHEAD_CLOCKS_CALIB = 214_000
 XTAL_POLLS = 4000      # bounded wait for the crystal's XTLVLD at the 2 MHz reset clock (~20 ms)
 
 
@@ -230,7 +233,7 @@ def firmware_params(scn: Scenario, filter_name: str = "akf-radio", guard_enabled
         "WG_DEADBAND_V": _f32(mc.deadband_voltage),
         "WG_INV_DRIVE_V": _f32(1.0 / (mc.supply_voltage - mc.drop_voltage)),
     }
-    d |= _board_defines(scn, clock)
+    d |= _board_defines(scn, clock, AHEAD_CLOCKS_CALIB if d.get("WG_CALIB") == "1" else AHEAD_CLOCKS)
     return FirmwareParams(scn.name, filter_name, d)
 
 
@@ -258,6 +261,9 @@ def _calibrated_defines(scn: Scenario, f, T_ms: int) -> dict[str, str]:
         "WG_OWN_MEAN": str(int(own_mean)),
         "WG_C_OUT": str(int(split or own_mean)),
         "WG_JUMP": str(int(jump)),
+        # the leader's part of the calibrated aids computed ahead in the echo wait (wg_akf.c wg_radio_pre)
+        "WG_PRE": str(int(calib)),
+        "WG_PRE_MS": "2",  # none started this close to the ahead point (the computation takes ~1.5 ms, F.4)
         "WG_JUMP_K": _f32(f.input_jump),
         "WG_SV": _f32(f.stale_input_var),
         # LeaderZOH in integer ms: lag_decay(T) per step, lag_decay(ms) = Pade(ms * DECAY_K)^2 below 4 tau
@@ -286,7 +292,7 @@ def _censor_defines(f) -> dict[str, str]:
     }
 
 
-def _board_defines(scn: Scenario, clock: str) -> dict[str, str]:
+def _board_defines(scn: Scenario, clock: str, ahead_clocks: int = AHEAD_CLOCKS) -> dict[str, str]:
     """Clock, timers, ranger, UART and drivers (wg_main.c, wg_fw.c, wg_xbee.c)."""
     from ..acoustics import speed_of_sound
     from ..radio.xbee import LEADER_ADDR64
@@ -311,7 +317,7 @@ def _board_defines(scn: Scenario, clock: str) -> dict[str, str]:
         "WG_T2_DEN": str(frac.denominator),
         "WG_TRIG_COUNTS": str(math.ceil(Fraction(10, 10**6) * timer_hz)),
         "WG_ECHO_TIMEOUT_MS": str(round(float(timeout_ms))),
-        "WG_AHEAD_MS": str(round(float(timeout_ms)) - math.ceil(AHEAD_CLOCKS * 1000 / sysclk)),
+        "WG_AHEAD_MS": str(round(float(timeout_ms)) - math.ceil(ahead_clocks * 1000 / sysclk)),
         "WG_ECHO_MAX_COUNTS": f"{math.floor(Fraction(scn.sensor.echo_timeout) * timer_hz)}UL",
         "WG_RANGE_PER_COUNT": _f32(0.5 * speed_of_sound(scn.sensor.air_temperature) * tick),
         "WG_HALF_TICK_S": _f32(0.5 * tick),
