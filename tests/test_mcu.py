@@ -718,3 +718,94 @@ def test_image_refuses_a_trigger_the_c_guard_does_not_have(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "guard.trigger" in err and "probabilistic" in err
     assert not out.exists()
+
+
+@needs_tools
+def test_calibrated_aids_computed_ahead_are_the_same_bits(cache):
+    """The calibrated image computes the leader's part of its aids (LeaderZOH's observe and at(age), the
+    extrapolated position, cos/sin of the leader's heading) in the echo wait, ahead of the echo (docs/mcu.md
+    F.4). A vector-harness build that does the same before each cycle's aids must give every output of every
+    cycle bit for bit as the build that computes them in one go, over 420 cycles of paper_calibrated (the 38 s
+    turn, where the leader's heading and yaw rate are not zero). Not vacuous: the aids phase is shorter by the
+    part moved ahead on every cycle with a leader frame."""
+    from wingguard.mcu.sim import run_on_s51
+    from wingguard.mcu.vectors import make_vectors
+
+    scn = load_scenario(CALIBRATED)
+    params = firmware_params(scn, "akf-radio-tobit")
+    assert params.defines["WG_PRE"] == "1"
+    ahead = replace(params, defines={**params.defines, "WG_HARNESS_PRE": "1"})
+    vec = make_vectors(scn, 5, 420)
+    one = run_on_s51(mcu_build.build_image(params, cache=cache), vec)
+    pre = run_on_s51(mcu_build.build_image(ahead, cache=cache), vec)
+    for name, a in one.outputs.items():
+        b = pre.outputs[name]
+        assert a.dtype == b.dtype and np.array_equal(a.view(np.uint32) if a.dtype == np.float32 else a,
+                                                     b.view(np.uint32) if b.dtype == np.float32 else b), name
+    assert np.nanmax(np.abs(one.outputs["aid_c"])) > 0.5  # the aids did something
+    heading = np.array([L.heading if L is not None else 0.0 for L in vec.leader])
+    assert np.abs(heading).max() > 0.1  # the turn is in
+    aids_one, aids_pre = one.segment("aids")[1], pre.segment("aids")[1]
+    fresh = one.outputs["aid_fresh"] == 1
+    assert fresh.sum() > 400
+    assert np.all(aids_pre[fresh] < aids_one[fresh] - 12 * 6_000), (aids_one - aids_pre)[fresh].min() / 12
+
+
+def _grid_uart(vec, baud: int, offset_s: float = 0.0005) -> bytes:
+    """The leader's frames as the simulation sends them: one per period, stamped k T (ms), its first byte
+    ``offset_s`` after the chip's cycle start (the firmware's t = 0 is ~4.9 ms after reset), zero bytes between
+    (counted as garbage, skipped by the parser)."""
+    byte_s, out, t_wire = 10.0 / baud, bytearray(), -0.0049
+    for k in range(len(vec)):
+        L = vec.leader[k]
+        x, y, h, v, a = (15.0, 0.0, 0.0, 2.0, 0.0) if L is None else (L.x, L.y, L.heading, L.speed, L.accel_cmd)
+        frame = receive_packet_frame(v2_payload(k * 100, x, y, h, v, a, seq=k & 0xFFFF))
+        while t_wire + byte_s <= k * 0.1 + offset_s:
+            out.append(0)
+            t_wire += byte_s
+        out += frame
+        t_wire += len(frame) * byte_s
+    return bytes(out)
+
+
+@needs_tools
+def test_calibrated_flight_image_computed_ahead_logs_the_same_bits(cache):
+    """The flashable calibrated image with the aids' leader part computed in the echo wait (shipped, WG_PRE)
+    and without (computed on the echo path): the same scripted session (the stream's echoes with a quarter
+    dropped, its nav in the mailbox, the leader's frames a period apart) logs the same bits in every field
+    but the compute time, every cycle; and the echo path is shorter on every cycle with a fresh frame."""
+    from wingguard.acoustics import speed_of_sound
+    from wingguard.mcu.sim import run_firmware
+    from wingguard.mcu.vectors import make_vectors
+
+    scn = load_scenario(CALIBRATED)
+    vec = make_vectors(scn, 6, 30)
+    on = firmware_params(scn, "akf-radio-tobit")
+    off = replace(on, defines={**on.defines, "WG_PRE": "0"})
+    sysclk, c = 22_118_400, speed_of_sound(scn.sensor.air_temperature)
+    last = (int(on.defines["WG_AHEAD_MS"]) - 1.5) * 1e-3
+    rng = np.random.default_rng(6)
+    echoes, mbox, enc = [], [], 0.0
+    for k in range(len(vec)):
+        z = float(vec.stream.z[k])
+        echoes.append(None if z != z or (k > 3 and rng.random() < 0.25) else round(min(2.0 * z / c, last) * sysclk))
+        x, y, hd, sp, _, _ = (float(v) for v in vec.nav[k])
+        enc += sp * scn.period / pinmap.ENC_M_PER_COUNT
+        n = round(enc) & 0xFFFF
+        mbox.append((k & 0xFF, x, y, hd, n - 0x10000 if n & 0x8000 else n, n - 0x10000 if n & 0x8000 else n))
+    uart = _grid_uart(vec, scn.radio.baud)
+    runs = [run_firmware(mcu_build.build_image(p, cache=cache, target="firmware"), echoes, mbox=mbox, uart=uart)
+            for p in (on, off)]
+    assert runs[0].paths == runs[1].paths and 3 <= runs[0].paths.count("ahead") <= 12
+    overrun = pinmap.LOG_FLAGS["overrun"]
+    for k, (a, b) in enumerate(zip(runs[0].logs, runs[1].logs)):
+        for f in a:
+            if f == "compute_clocks":
+                continue
+            va, vb = (a[f] & ~overrun, b[f] & ~overrun) if f == "flags" else (a[f], b[f])
+            same = struct.pack("<f", va) == struct.pack("<f", vb) if isinstance(va, float) else va == vb
+            assert same, (k, f, va, vb)
+    assert sum(L["flags"] & pinmap.LOG_FLAGS["zu"] != 0 for L in runs[0].logs) >= 28  # the radio was fresh
+    echo = [k for k in range(4, len(vec)) if runs[0].paths[k] == "echo"]
+    saved = [runs[1].logs[k]["compute_clocks"] - runs[0].logs[k]["compute_clocks"] for k in echo]
+    assert min(saved) > 5_000, saved  # SYSCLK cycles of s51 from ECHO to OUTPUT

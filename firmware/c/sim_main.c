@@ -21,6 +21,11 @@ void main(void)
     wg_init();
     for (;;) {
         WG_PHASE(WG_PH_WAIT);           /* trigger the ranger; inputs arrive */
+#if WG_CALIB && WG_PRE && defined(WG_HARNESS_PRE)
+        /* the test build: the calibrated aids' leader part computed ahead, as in the flight image's echo wait */
+        if (wg_in.flags & WG_IN_LEADER)
+            wg_radio_pre((int32_t)(wg_now_ms - wg_in.leader_ms));
+#endif
         wg_aids();       /* during the echo wait */
         wg_on_echo();    /* echo in -> duties out */
         WG_PHASE(WG_PH_OUTPUT);

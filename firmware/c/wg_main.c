@@ -398,8 +398,10 @@ void main(void)
         set_duty(wg_out.dl, wg_out.dr);
         P3_0 = wg_out.mode == WG_FAILSAFE;
         {
-            /* SYSCLK cycles, +-1 per ms (a sum, not a product: no 32-bit multiply in flash) */
-            uint32_t clocks = (uint16_t)(t2_now() - c0);
+            /* SYSCLK cycles, +-1 per ms (a sum, not a product: no 32-bit multiply in flash): the ticks since
+             * the ECHO mark times the period plus Timer2's signed difference (it reloads once a tick, so it is
+             * below c0 when a tick came after it; read unsigned, that added 65,536 counts, 2.96 ms) */
+            uint32_t clocks = (uint32_t)(int32_t)(int16_t)(t2_now() - c0);
             uint8_t ms = (uint8_t)now_tick() - echo_mark_tick;
             while (ms--)
                 clocks += WG_T2_BASE;

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..config import Scenario
 from .build import DEFAULT_MODEL, Image, build_image
-from .cip51 import cip51_clocks, decode
+from .cip51 import CIP51_CLK, CONDITIONAL, cip51_clocks, decode
 from .params import firmware_params
 from .sim import SEGMENTS, SimRun, run_on_s51
 from .vectors import CycleVectors, make_vectors
@@ -316,11 +316,66 @@ def _uart_load(vec: CycleVectors, baud: int, cycles: int) -> bytes:
     return bytes(out)
 
 
+def _uart_period(vec: CycleVectors, baud: int, cycles: int, offset_s: float = 0.0005) -> bytes:
+    """The leader's frames as the simulation (and the PIL) sends them: one per period, stamped on the period
+    grid (k T ms), its first byte ``offset_s`` after the chip's cycle start; zero bytes between (garbage to the
+    parser: the UART interrupt load of the saturated line, one frame a period)."""
+    from ..radio.xbee import receive_packet_frame
+    import binascii
+    import struct as _st
+
+    byte_s, out, t_wire = 10.0 / baud, bytearray(), -0.0049  # the firmware's t = 0 is ~4.9 ms after reset
+    for k in range(cycles):
+        L = vec.leader[min(k, len(vec) - 1)]
+        x, y, h, v, a = (L.x, L.y, L.heading, L.speed, L.accel_cmd) if L else (15.0, 0.0, 0.0, 2.0, 0.0)
+        body = _st.pack("<IfffffBH", k * vec.period_ms, x, y, h, v, a, 0, k & 0xFFFF)
+        frame = receive_packet_frame(body + _st.pack("<H", binascii.crc_hqx(body, 0xFFFF)))
+        while t_wire + byte_s <= k * vec.period_ms / 1000.0 + offset_s:
+            out.append(0)
+            t_wire += byte_s
+        out += frame
+        t_wire += len(frame) * byte_s
+    return bytes(out)
+
+
+def function_clocks(img: Image, counts: np.ndarray) -> list[tuple[str, int, int]]:
+    """(function, CIP-51 clocks, entries) of a segment's per-address fetch counts, largest first: each
+    executed instruction's clocks (conditional branches taken) charged to the code label at or before it
+    (the C functions, static ones included, from the modules' listings; library routines from the map)."""
+    import bisect
+    import re
+
+    labels = set()
+    for rst in img.map.parent.glob("*.rst"):  # SDCC's listing: "; function NAME", then the entry label _NAME:
+        for m in re.finditer(r";\s+function\s+(\w+)\s*\n(?:.*\n){0,2}?\s+([0-9A-F]{6})\s+\d+\s+_\1::?\s*$",
+                             rst.read_text(), re.M):
+            labels.add((int(m.group(2), 16), m.group(1)))
+    for m in re.finditer(r"^C:\s+([0-9A-F]{8})\s+(\S+)\s+\S+", img.map.read_text(), re.M):
+        if not m.group(2).startswith(("l_", "s_")):
+            labels.add((int(m.group(1), 16), m.group(2).lstrip("_")))
+    labels = sorted(labels)
+    addrs = [a for a, _ in labels]
+    tr = decode(img.code_bytes, counts, img.code_data)
+    clk = tr.count * CIP51_CLK[tr.opcode] + np.where(CONDITIONAL[tr.opcode], tr.count, 0)
+    entry = dict(labels)
+    per: dict[str, list[int]] = {}
+    for a, c, n in zip(tr.addr.tolist(), clk.tolist(), tr.count.tolist()):
+        i = bisect.bisect_right(addrs, a) - 1
+        name = labels[i][1] if i >= 0 else "?"
+        row = per.setdefault(name, [0, 0])
+        row[0] += c
+        if a in entry:
+            row[1] = n
+    return sorted(((k, v[0], v[1]) for k, v in per.items()), key=lambda r: -r[1])
+
+
 def measure_firmware_budget(scn: Scenario, filter_name: str = "akf-radio", seed: int = 0, cycles: int = 60,
-                            baud: int | None = None, model: str = DEFAULT_MODEL, progress=None) -> FirmwareBudget:
+                            baud: int | None = None, model: str = DEFAULT_MODEL, progress=None,
+                            uart: str = "saturated", functions: int = 0) -> FirmwareBudget:
     """Run the flashable image (22.1184 MHz build) open loop on s51 with the stream's echoes
-    (NaN = no echo), its nav and odometry in the mailbox and a saturated UART of leader frames;
-    profile the worst cycles of each path and decode them on the CIP-51 table."""
+    (NaN = no echo), its nav and odometry in the mailbox and the UART ``uart``: "saturated", leader frames
+    back to back, or "period", one a period on the grid (:func:`_uart_period`); profile the worst cycles of
+    each path and decode them on the CIP-51 table (and, with ``functions``, the largest functions of each)."""
     from .pinmap import ENC_M_PER_COUNT
     from .sim import FW_COLUMNS, run_firmware
     from ..acoustics import speed_of_sound
@@ -350,7 +405,10 @@ def measure_firmware_budget(scn: Scenario, filter_name: str = "akf-radio", seed:
         if e is not None and e / sysclk > ahead_s - 1.5e-3:
             echoes[k] = round((ahead_s - 1.5e-3) * sysclk)
             clipped += 1
-    uart = _uart_load(vec, baud, len(vec))
+    if uart not in ("saturated", "period"):
+        raise ValueError(f"uart must be 'saturated' or 'period', got {uart!r}")
+    uart_mode = uart
+    uart = _uart_load(vec, baud, len(vec)) if uart_mode == "saturated" else _uart_period(vec, baud, len(vec))
     first = run_firmware(img, echoes, mbox=mbox, uart=uart)
     col = {m: i for i, m in enumerate(FW_COLUMNS)}
     pools = {"echo": [k for k in range(4, len(vec)) if first.paths[k] == "echo"],
@@ -384,12 +442,21 @@ def measure_firmware_budget(scn: Scenario, filter_name: str = "akf-radio", seed:
         rows[name] = {"worst_cycle": best[0], "classic_mc_max": float(best[2]), "cip_clk_max": float(best[1]),
                       "cip_clk_mean": float(np.mean(d[pools[pool]]) / ratio), "ratio": ratio,
                       "cycles": len(pools[pool])}
+        if functions:
+            k = best[0]
+            rows[name]["functions"] = function_clocks(img, second.profiles[(k, b)] - second.profiles[(k, a)])[:functions]
+    # the echo's fall (scripted: half a machine cycle after the TRIGGER stop, then its width) to the ECHO mark:
+    # the wait loop's latency (one parse, or one step of what it computes ahead), s51 time
+    late = [(first.marks[k, col["ECHO"]] - first.marks[k, col["TRIGGER"]]) / 12 - (0.5 + echoes[k])
+            for k in pools["echo"]]
     with_echo, no_echo = pools["echo"], pools["ahead"]
     m = img.memory
     memory = {"flash": m.code, "flash_limit": m.limits.code, "xram": m.xram, "xram_records": 0x800 - 0x600,
               "iram_static": m.iram_static, "modules": _module_flash(img)}
     ahead = {clk: firmware_params(scn_b, filter_name, clock=clk).defines["WG_AHEAD_MS"] for clk in ("22.1184M", "16M")}
     memory["clipped_echoes"] = clipped
+    memory["uart"] = uart_mode
+    memory["echo_mark_latency_mc_max"] = float(max(late)) if late else float("nan")
     return FirmwareBudget(scn.name, baud, len(vec), len(with_echo), len(no_echo), rows, memory, len(uart),
                           second.status["frames_ok"], second.status, ahead)
 
@@ -424,7 +491,9 @@ def format_firmware_budget(fb: FirmwareBudget) -> str:
            f"{fb.frames_ok} frames received), interrupts included; CIP-51 clocks from the executed trace "
            "(branches taken: upper bound), worst cycle of each path; "
            f"{fb.memory.get('clipped_echoes', 0)} echoes longer than the compute-ahead point "
-           f"({fb.ahead_ms['22.1184M']} ms) clipped to it (not scripted)",
+           f"({fb.ahead_ms['22.1184M']} ms) clipped to it (not scripted)"
+           + ("; leader frames one a period on the grid (zero bytes between)" if fb.memory.get("uart") == "period"
+              else ""),
            f"{'path':48s} {'CIP-51 clocks max (mean)':>26s} {'22.1184 MHz':>12s} {'16 MHz':>9s}  must fit in"]
     for name, r in fb.rows.items():
         a, b = fb.ms(r["cip_clk_max"], 22_118_400), fb.ms(r["cip_clk_max"], 16e6)
@@ -440,7 +509,13 @@ def format_firmware_budget(fb: FirmwareBudget) -> str:
         out.append(f"{name:48s} {r['cip_clk_max']:>12,.0f} ({r['cip_clk_mean']:>9,.0f}) {a:>9.3f} ms {b:>6.3f} ms  "
                    f"{lims[0][0]} ({lims[0][1]:.1f} / {lims[1][1]:.1f} ms): {verdict(a, lims[0][1])} / "
                    f"{verdict(b, lims[1][1])}")
+        for fn, clk, n in r.get("functions", ()):
+            out.append(f"    {fn:40s} {clk:>9,} clocks ({100.0 * clk / r['cip_clk_max']:4.1f} %), {n} entries")
     mem = fb.memory
+    if math.isfinite(mem.get("echo_mark_latency_mc_max", math.nan)):
+        out.append(f"the echo's fall to the ECHO mark (the wait loop's latency), s51 time: at most "
+                   f"{mem['echo_mark_latency_mc_max']:,.0f} SYSCLK cycles "
+                   f"({1e3 * mem['echo_mark_latency_mc_max'] / 22_118_400:.3f} ms)")
     out.append(f"flash {mem['flash']:,} B of {mem['flash_limit']:,} B ({mem['flash_limit'] - mem['flash']:,} B free); "
                f"XRAM {mem['xram']} B linked + 512 B fixed records (ring, mailbox, status, log) of 2,048 B; "
                f"internal RAM {mem['iram_static']} B static + stack")

@@ -48,6 +48,12 @@ def add_commands(sub) -> None:
     b.add_argument("--json", metavar="FILE", help="also write the budget as JSON")
     b.add_argument("--flight-cycles", type=int, default=60, metavar="N",
                    help="cycles of the flashable image run for its own paths (default 60; 0 skips)")
+    b.add_argument("--uart", choices=("saturated", "period"), default="saturated",
+                   help="the flashable image's UART: leader frames back to back (the worst interrupt load, "
+                        "a new frame every ~4 ms; default), or one a period stamped on the grid, as the "
+                        "simulation and the PIL send them")
+    b.add_argument("--functions", type=int, default=0, metavar="N",
+                   help="also list the N functions with the most CIP-51 clocks in each flight path's worst cycle")
     b.set_defaults(func=_cmd_budget)
 
     c = sub.add_parser("mcu-check", help="the 8051 firmware against the Python reference on a scenario stream",
@@ -85,13 +91,16 @@ def _cmd_budget(args) -> int:
 
     if args.flight_cycles != 0 and args.flight_cycles < 8:
         raise UsageError(f"--flight-cycles must be 0 or at least 8, got {args.flight_cycles}")
+    if args.functions < 0:
+        raise UsageError(f"--functions must be >= 0, got {args.functions}")
     b = measure_budget(scn, filt, args.seed, args.cycles, sample=args.sample, model=model)
     print(format_budget(b))
     if args.flight_cycles:
         for baud in dict.fromkeys((scn.radio.baud, 9600)):
             print()
             print(format_firmware_budget(measure_firmware_budget(scn, filt, args.seed, args.flight_cycles,
-                                                                 baud=baud, model=model)))
+                                                                 baud=baud, model=model, uart=args.uart,
+                                                                 functions=args.functions)))
     if args.json:
         path = Path(args.json)
         tmp = path.with_name(path.name + ".tmp")
