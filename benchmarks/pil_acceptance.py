@@ -86,7 +86,7 @@ def compare(scenario: str, seed: int, duration: float, out: Path) -> dict:
     res = {"seed": seed, "breaches_run": s_ref["breaches"], "breaches_pil": s_pil["breaches"],
            "complete_pil": s_pil["complete"], "events_run": len(e_ref), "events_pil": len(e_pil),
            "identical": e_ref == e_pil, "max_abs_dr_hat": round(max(both), 6) if both else None,
-           "deadline_overruns_pil": s_pil.get("deadline_overruns"), "pil_harness": s_pil.get("pil", {}).get("harness")}
+           "deadline_overruns_pil": s_pil.get("pil", {}).get("status", {}).get("deadline_overruns"), "pil_harness": s_pil.get("pil", {}).get("harness")}
     if e_ref != e_pil:
         i = next((i for i, (a, b) in enumerate(zip(e_ref, e_pil)) if a != b), min(len(e_ref), len(e_pil)))
         a = e_ref[i] if i < len(e_ref) else None
@@ -147,7 +147,7 @@ def main() -> None:
         results = list(ex.map(lambda s: compare(args.scenario, s, args.duration, out), seeds))
     (out / "acceptance.json").write_text(json.dumps(results, indent=2) + "\n")
     ok = 0
-    print(f"{'seed':>4} {'breaches run/pil':>16} {'events run/pil':>14} {'identical':>9} {'max |dr_hat| m':>14}  first difference")
+    print(f"{'seed':>4} {'breaches run/pil':>16} {'events run/pil':>14} {'identical':>9} {'max |dr_hat| m':>14} {'overruns':>8}  first difference")
     for r in results:
         if "error" in r:
             print(f"{r['seed']:>4} {r['error']}")
@@ -157,7 +157,7 @@ def main() -> None:
         note = "" if not fd else (f"#{fd['index']}: run {fd['run']} pil {fd['pil']}; r_hat {fd['r_hat_run']:.5f} / "
                                   f"{fd['r_hat_pil']:.5f}, u_hat {fd['u_hat_run']:.5f} / {fd['u_hat_pil']:.5f}")
         print(f"{r['seed']:>4} {r['breaches_run']:>7} / {r['breaches_pil']:<6} {r['events_run']:>6} / {r['events_pil']:<5} "
-              f"{str(r['identical']):>9} {r['max_abs_dr_hat']!s:>14}  {note}")
+              f"{str(r['identical']):>9} {r['max_abs_dr_hat']!s:>14} {r['deadline_overruns_pil']!s:>8}  {note}")
     print(f"identical transitions on {ok} of {len(results)} seeds; wrote {out}/acceptance.json")
 
 

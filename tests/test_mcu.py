@@ -809,3 +809,28 @@ def test_calibrated_flight_image_computed_ahead_logs_the_same_bits(cache):
     echo = [k for k in range(4, len(vec)) if runs[0].paths[k] == "echo"]
     saved = [runs[1].logs[k]["compute_clocks"] - runs[0].logs[k]["compute_clocks"] for k in echo]
     assert min(saved) > 5_000, saved  # SYSCLK cycles of s51 from ECHO to OUTPUT
+
+
+@needs_tools
+def test_8051_range_only_lost_track_gives_the_guard_the_radio_speed(cache):
+    """The range-only akf on paper_blind (95% of the echoes dropped): the track is lost again and again and the
+    guard decides on the radio range. There a range-only u-hat is a coast; wg_cycle.c gives the guard the radio's
+    relative speed instead (as firmware/wingman.py and the reference do). The 8051's decisions equal the float64
+    reference's, and they were taken where u-hat and the radio speed differ (with the reference handing the guard
+    u-hat instead, mcu-check of this stream fails from cycle 114 on: mode and event)."""
+    from wingguard.mcu.agreement import compare
+    from wingguard.mcu.sim import run_on_s51
+    from wingguard.mcu.vectors import make_vectors
+
+    scn = load_scenario(str(Path(CALIBRATED).with_name("paper_blind.toml")))
+    img = mcu_build.build_image(firmware_params(scn, "akf"), cache=cache)
+    vec = make_vectors(scn, 0, 300)
+    run = run_on_s51(img, vec)
+    ag = compare(scn, "akf", vec, run)
+    assert not any(ag.decision_mismatch.values()) and ag.ok, ag.summary()
+    o = run.outputs
+    # radio-range evasions (code 11) or releases (3) taken while the radio was fresh and u-hat was off the radio
+    # speed by more than 0.2 m/s
+    decided = [k for k, code in ag.events if code in (3, 11) and o["aid_fresh"][k]
+               and abs(o["u"][k] - o["aid_zu"][k]) > 0.2]
+    assert decided, ag.summary()
