@@ -52,6 +52,7 @@ from wingguard.firmware.aids import LeaderLag
 from wingguard.sim.streams import generate_stream
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _grid import grid_search  # noqa: E402
 from _machine import cpu_model  # noqa: E402
 
 from _scenarios import SCENARIOS  # noqa: E402 (benchmarks/ is on the path when a benchmark runs)
@@ -314,33 +315,13 @@ def decompose(scen: str, variants: list[str], seeds: list[int], row: str, worker
 
 def grid(args) -> int:
     """Every GRIDS[row] setting on the training seeds; ranked by ANEES pass among those within 5% RMSE."""
-    import itertools
-
     if args.grid_base not in VARIANTS:
         print(f"--grid-base: unknown {args.grid_base!r}; expected one of {', '.join(VARIANTS)}", file=sys.stderr)
         return 2
     row, seeds = args.grid.removesuffix("-own"), _seeds(args.train)  # akf-radio-own: another grid of akf-radio
     print(f"machine: {cpu_model()}; python {sys.version.split()[0]}; grid {row} on {args.grid_base}, seeds {args.train}")
-    ref = evaluate("paper", {}, seeds, (row,), args.workers)[row]
-    print("reference (base):")
-    print(fmt(row, ref), flush=True)
-    keys = list(GRIDS[args.grid])
-    out = []
-    for vals in itertools.product(*(GRIDS[args.grid][k] for k in keys)):
-        ov = VARIANTS[args.grid_base] | dict(zip(keys, vals))
-        d = evaluate("paper", ov, seeds, (row,), args.workers)[row]
-        worst = max(d[f"rmse_{k}"] / ref[f"rmse_{k}"] for k in "rua")
-        out.append((ov, d, worst))
-        print(" ".join(f"{k.split('.')[-1]}={v:g}" for k, v in zip(keys, vals)), f"worst RMSE ratio {worst:.3f}")
-        print(fmt(row, d), flush=True)
-    ok = [o for o in out if o[2] <= 1.05 and o[1]["cov2_r"] >= 0.93]
-    print(f"\n{len(ok)} of {len(out)} settings within 5% RMSE and >= 93% coverage; best by ANEES pass:")
-    for ov, d, worst in sorted(ok, key=lambda o: -o[1]["anees_pass"])[:5]:
-        print(" ", {k: ov[k] for k in keys}, f"worst RMSE ratio {worst:.3f}")
-        print(fmt(row, d))
-    if args.json:
-        Path(args.json).write_text(json.dumps([{"overrides": ov, "result": d, "worst_rmse_ratio": w} for ov, d, w in out], indent=1))
-        print(f"wrote {args.json}")
+    grid_search(evaluate, fmt, row, seeds, GRIDS[args.grid], VARIANTS[args.grid_base], args.workers,
+                "reference (base)", args.json)
     return 0
 
 

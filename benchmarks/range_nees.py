@@ -56,6 +56,7 @@ import numpy as np
 from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _grid import grid_search  # noqa: E402
 from _machine import cpu_model  # noqa: E402
 from _scenarios import SCENARIOS  # noqa: E402
 
@@ -210,31 +211,8 @@ def grid(args, rows: tuple[str, ...]) -> int:
     row = rows[0]
     print(f"machine: {cpu_model()}; python {sys.version.split()[0]}; grid {args.grid} on {args.grid_base}, row {row}, "
           f"seeds {args.train}")
-    ref = evaluate("paper", {}, seeds, (row,), args.workers)[row]
-    print("shipped:")
-    print(fmt(row, ref), flush=True)
-    keys = list(GRIDS[args.grid])
-    out = []
-    for vals in itertools.product(*(GRIDS[args.grid][k] for k in keys)):
-        ov = VARIANTS[args.grid_base] | dict(zip(keys, vals))
-        d = evaluate("paper", ov, seeds, (row,), args.workers)[row]
-        worst = max(d[f"rmse_{k}"] / ref[f"rmse_{k}"] for k in "rua")
-        out.append((ov, d, worst))
-        print(" ".join(f"{k.split('.')[-1]}={v}" for k, v in zip(keys, vals)), f"worst RMSE ratio {worst:.3f}")
-        print(fmt(row, d), flush=True)
-    ok = [o for o in out if o[2] <= 1.05 and o[1]["cov2_r"] >= 0.93]
-    print(f"\n{len(ok)} of {len(out)} settings within 5% RMSE and >= 93% coverage; best by NEES pass:")
-    for ov, d, worst in sorted(ok, key=lambda o: -o[1]["anees_pass"])[:5]:
-        print(" ", {k: ov[k] for k in keys}, f"worst RMSE ratio {worst:.3f}")
-        print(fmt(row, d))
-    print("best by NEES pass at any RMSE:")
-    for ov, d, worst in sorted(out, key=lambda o: -o[1]["anees_pass"])[:3]:
-        print(" ", {k: ov[k] for k in keys}, f"worst RMSE ratio {worst:.3f}")
-        print(fmt(row, d))
-    if args.json:
-        Path(args.json).write_text(json.dumps([{"overrides": ov, "result": d, "worst_rmse_ratio": w}
-                                               for ov, d, w in out], indent=1))
-        print(f"wrote {args.json}")
+    grid_search(evaluate, fmt, row, seeds, GRIDS[args.grid], VARIANTS[args.grid_base], args.workers, "shipped",
+                args.json)
     return 0
 
 
