@@ -39,3 +39,68 @@ def grid_search(evaluate, fmt, row: str, seeds: list[int], grid: dict, base: dic
                                                for ov, d, w in out], indent=1))
         print(f"wrote {json_path}")
     return out
+
+
+def map_jobs(job, jobs: list, workers: int) -> list:
+    """``[job(j) for j in jobs]``, in a process pool when ``workers`` > 1 (the seeds' runs are independent)."""
+    if workers <= 1:
+        return [job(j) for j in jobs]
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(job, jobs, chunksize=max(1, len(jobs) // (4 * workers))))
+
+
+def ensemble_scores(scs: list[dict], ne, ratio, man, warmup_steps: int) -> dict:
+    """What both studies report of one row over the runs: the runs' mean RMSE, the ensemble NEES band pass, the
+    per-run 95% band pass, the mean NEES after the warm-up, r's 2-sigma coverage, e^2/sigma^2 per state steady
+    and maneuvering. ``ne`` (runs x steps), ``ratio`` (runs x steps x 3), ``man`` (runs x steps, bool)."""
+    import numpy as np
+    from scipy import stats
+
+    from wingguard.report.filters import pass_rate
+
+    lo1, hi1 = stats.chi2.ppf(0.025, 3), stats.chi2.ppf(0.975, 3)
+    d = {f"rmse_{k}": float(np.mean([s[f"rmse_{k}"] for s in scs])) for k in "rua"}
+    d["anees_pass"] = pass_rate(ne, 3)
+    fin = np.isfinite(ne)
+    d["perrun_pass"] = float(np.mean((ne[fin] >= lo1) & (ne[fin] <= hi1)))
+    d["anees"] = float(np.nanmean(ne[:, warmup_steps:]))
+    d["cov2_r"] = float(np.mean([s["cov2_r"] for s in scs]))
+    for ph, m in (("steady", ~man), ("man", man)):
+        d[f"ratio_{ph}"] = [float(np.nanmean(ratio[..., j][m])) for j in range(3)]
+    return d
+
+
+def run_study(prog: str, evaluate, fmt, seeds_of, scenarios: dict, variants: dict, names: list[str],
+              scens: list[str], rows: tuple[str, ...], train: str, score: str, workers: int,
+              json_path: str | None) -> int:
+    """Each variant on the training seeds of ``paper`` (``train``) and on the held-out seeds (``score``) of every
+    scenario in ``scens``; printed row by row with ``fmt``, and written to ``json_path`` if given. Exit status 2
+    (one line naming the variant) when a variant's keys do not load."""
+    import sys
+    import time
+
+    from wingguard.config import ScenarioError
+
+    doc = {}
+    for phase, text in (("train", train), ("score", score)):
+        if text == "none":
+            continue
+        seeds = seeds_of(text)
+        for scen in scens if phase == "score" else ["paper"]:
+            for v in names:
+                t0 = time.time()
+                try:
+                    res = evaluate(scenarios[scen], variants[v], seeds, rows, workers)
+                except ScenarioError as exc:
+                    print(f"{prog}: variant {v}: {exc}".splitlines()[0], file=sys.stderr)
+                    return 2
+                print(f"[{phase} seeds {text}] {scen} / {v} ({time.time() - t0:.0f} s)", flush=True)
+                for row in rows:
+                    print(fmt(row, res[row]), flush=True)
+                doc.setdefault(phase, {}).setdefault(scen, {})[v] = res
+    if json_path:
+        Path(json_path).write_text(json.dumps(doc, indent=1))
+        print(f"wrote {json_path}")
+    return 0

@@ -37,7 +37,6 @@ import argparse
 import json
 import math
 import sys
-import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
@@ -52,7 +51,7 @@ from wingguard.firmware.aids import LeaderLag
 from wingguard.sim.streams import generate_stream
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _grid import grid_search  # noqa: E402
+from _grid import ensemble_scores, grid_search, map_jobs, run_study  # noqa: E402
 from _machine import cpu_model  # noqa: E402
 
 from _scenarios import SCENARIOS  # noqa: E402 (benchmarks/ is on the path when a benchmark runs)
@@ -107,7 +106,6 @@ GRIDS = {
                       "filter.radio_q_max": (1.0, 2.0, 5.0)},
 }
 WARMUP = 2.0  # s, as wingguard filters
-LO1, HI1 = stats.chi2.ppf(0.025, 3), stats.chi2.ppf(0.975, 3)
 
 
 def _seeds(text: str) -> list[int]:
@@ -148,28 +146,13 @@ def _job(args):
 
 def evaluate(path: str, overrides: dict, seeds: list[int], rows=ROWS, workers: int = 1) -> dict[str, dict]:
     """Score ``rows`` on ``seeds`` of the scenario at ``path`` with ``overrides``."""
-    jobs = [(path, overrides, s, rows) for s in seeds]
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            res = list(pool.map(_job, jobs, chunksize=max(1, len(jobs) // (4 * workers))))
-    else:
-        res = [_job(j) for j in jobs]
+    res = map_jobs(_job, [(path, overrides, s, rows) for s in seeds], workers)
     out = {}
     for row in rows:
-        scs = [r[row][0] for r in res]
-        ne = np.vstack([r[row][1] for r in res])
-        ni = np.vstack([r[row][2] for r in res])
-        ratio = np.stack([r[row][3] for r in res])  # runs, steps, 3
-        man = np.vstack([r[row][4] for r in res])
-        d = {f"rmse_{k}": float(np.mean([s[f"rmse_{k}"] for s in scs])) for k in "rua"}
-        d["anees_pass"] = pass_rate(ne, 3)
-        d["nis_pass"] = pass_rate(ni, 1)
-        fin = np.isfinite(ne)
-        d["perrun_pass"] = float(np.mean((ne[fin] >= LO1) & (ne[fin] <= HI1)))
-        d["anees"] = float(np.nanmean(ne[:, int(round(WARMUP * 10)):]))
-        d["cov2_r"] = float(np.mean([s["cov2_r"] for s in scs]))
-        for ph, m in (("steady", ~man), ("man", man)):
-            d[f"ratio_{ph}"] = [float(np.nanmean(ratio[..., j][m])) for j in range(3)]
+        d = ensemble_scores([r[row][0] for r in res], np.vstack([r[row][1] for r in res]),
+                            np.stack([r[row][3] for r in res]), np.vstack([r[row][4] for r in res]),
+                            int(round(WARMUP * 10)))
+        d["nis_pass"] = pass_rate(np.vstack([r[row][2] for r in res]), 1)
         out[row] = d
     return out
 
@@ -363,23 +346,8 @@ def main(argv=None) -> int:
             Path(args.json).write_text(json.dumps(doc, indent=1))
             print(f"wrote {args.json}")
         return 0
-    doc = {}
-    for phase, text in (("train", args.train), ("score", args.score)):
-        if text == "none":
-            continue
-        seeds = _seeds(text)
-        for scen in scens if phase == "score" else ["paper"]:
-            for v in names:
-                t0 = time.time()
-                res = evaluate(SCENARIOS[scen], VARIANTS[v], seeds, rows, args.workers)
-                print(f"[{phase} seeds {text}] {scen} / {v} ({time.time() - t0:.0f} s)", flush=True)
-                for row in rows:
-                    print(fmt(row, res[row]), flush=True)
-                doc.setdefault(phase, {}).setdefault(scen, {})[v] = res
-    if args.json:
-        Path(args.json).write_text(json.dumps(doc, indent=1))
-        print(f"wrote {args.json}")
-    return 0
+    return run_study("calibration_study", evaluate, fmt, _seeds, SCENARIOS, VARIANTS, names, scens, rows, args.train, args.score,
+                     args.workers, args.json)
 
 
 if __name__ == "__main__":

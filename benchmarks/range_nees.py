@@ -44,10 +44,8 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import math
 import sys
-import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
@@ -56,11 +54,11 @@ import numpy as np
 from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _grid import grid_search  # noqa: E402
+from _grid import ensemble_scores, grid_search, map_jobs, run_study  # noqa: E402
 from _machine import cpu_model  # noqa: E402
 from _scenarios import SCENARIOS  # noqa: E402
 
-from wingguard.config import ScenarioError, load_scenario  # noqa: E402
+from wingguard.config import load_scenario  # noqa: E402
 from wingguard.estimation.registry import make_estimator  # noqa: E402
 from wingguard.report.filters import coverage2, maneuver_mask, nees, pass_rate, run_estimator, score  # noqa: E402
 from wingguard.sim.streams import generate_stream  # noqa: E402
@@ -99,7 +97,6 @@ GRIDS = {
                    "filter.singer_q_max": (3.0, 10.0)},
 }
 WARMUP = 2.0  # s, as wingguard filters
-LO1, HI1 = stats.chi2.ppf(0.025, 3), stats.chi2.ppf(0.975, 3)
 BLIND = 1e-3  # s: filter.aid_timeout of the own-term stream (below one period: no leader frame is ever fresh)
 
 
@@ -134,26 +131,12 @@ def _job(args):
 
 def evaluate(path: str, overrides: dict, seeds: list[int], rows=ROWS, workers: int = 1) -> dict[str, dict]:
     """Score ``rows`` on ``seeds`` of the scenario at ``path`` with ``overrides``."""
-    jobs = [(path, overrides, s, rows) for s in seeds]
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            res = list(pool.map(_job, jobs, chunksize=max(1, len(jobs) // (4 * workers))))
-    else:
-        res = [_job(j) for j in jobs]
+    res = map_jobs(_job, [(path, overrides, s, rows) for s in seeds], workers)
     out = {}
     for row in rows:
-        scs = [r[row][0] for r in res]
         ne = np.vstack([r[row][1] for r in res])
-        ratio = np.stack([r[row][2] for r in res])
-        man = np.vstack([r[row][3] for r in res])
-        d = {f"rmse_{k}": float(np.mean([s[f"rmse_{k}"] for s in scs])) for k in "rua"}
-        d["anees_pass"] = pass_rate(ne, 3)
-        fin = np.isfinite(ne)
-        d["perrun_pass"] = float(np.mean((ne[fin] >= LO1) & (ne[fin] <= HI1)))
-        d["anees"] = float(np.nanmean(ne[:, int(round(WARMUP / 0.1)):]))
-        d["cov2_r"] = float(np.mean([s["cov2_r"] for s in scs]))
-        for ph, m in (("steady", ~man), ("man", man)):
-            d[f"ratio_{ph}"] = [float(np.nanmean(ratio[..., j][m])) for j in range(3)]
+        d = ensemble_scores([r[row][0] for r in res], ne, np.stack([r[row][2] for r in res]),
+                            np.vstack([r[row][3] for r in res]), int(round(WARMUP / 0.1)))
         d["phases"] = phases(ne, res[0][row][4])
         out[row] = d
     return out
@@ -311,27 +294,8 @@ def main(argv=None) -> int:
     if args.grid:
         return grid(args, rows)
     print(f"machine: {cpu_model()}; python {sys.version.split()[0]}")
-    doc = {}
-    for phase, text in (("train", args.train), ("score", args.score)):
-        if text == "none":
-            continue
-        seeds = _seeds(text)
-        for scen in scens if phase == "score" else ["paper"]:
-            for v in names:
-                t0 = time.time()
-                try:
-                    res = evaluate(SCENARIOS[scen], VARIANTS[v], seeds, rows, args.workers)
-                except ScenarioError as exc:
-                    print(f"range_nees: variant {v}: {exc}".splitlines()[0], file=sys.stderr)
-                    return 2
-                print(f"[{phase} seeds {text}] {scen} / {v} ({time.time() - t0:.0f} s)", flush=True)
-                for row in rows:
-                    print(fmt(row, res[row]), flush=True)
-                doc.setdefault(phase, {}).setdefault(scen, {})[v] = res
-    if args.json:
-        Path(args.json).write_text(json.dumps(doc, indent=1))
-        print(f"wrote {args.json}")
-    return 0
+    return run_study("range_nees", evaluate, fmt, _seeds, SCENARIOS, VARIANTS, names, scens, rows, args.train, args.score,
+                     args.workers, args.json)
 
 
 if __name__ == "__main__":
