@@ -611,7 +611,7 @@ def test_flight_image_holds_the_own_period_mean_and_the_input_jump(cache):
 
     scn = load_scenario(CALIBRATED)
     T, tau, kappa = scn.period, scn.robot.wheel_tau, scn.filter.input_jump
-    ranges = [15.0, 15.1, None, 15.0]
+    ranges = [15.0, 14.9, None, 15.0]  # echoes before the calibrated image's 88 ms compute-ahead point
     echoes = [r if r is None else _echo_counts(r, scn) for r in ranges]
     mbox = [(k, 0.0, 0.0, 0.0, 1800 * k, 1800 * k) for k in range(len(ranges))]
     logs = {}
@@ -640,9 +640,12 @@ def test_flight_image_holds_the_own_period_mean_and_the_input_jump(cache):
         assert L[2]["r"] == pytest.approx(L[1]["r"] + 0.5 * T * T * c_held[own], abs=2e-5), own
         assert L[2]["c"] == on[2]["c"]  # this cycle's own term: the same targets in both
     c2 = on[2]["c"]
-    jump = kappa * T * T * ((c2 - c_held["period-mean"]) ** 2 - (c2 - c_held["trigger"]) ** 2)
+    # the jump on the c the chip held (u = T c_held, checked against the formula above): the formula's c_held is
+    # within ~3e-4 of it, which the squared differences would carry into the jump at ~0.2%
+    held = {own: L[2]["u"] / T for own, L in logs.items()}
+    jump = kappa * T * T * ((c2 - held["period-mean"]) ** 2 - (c2 - held["trigger"]) ** 2)
     assert abs(jump) > 1e-3
-    assert on[2]["var_u"] - off[2]["var_u"] == pytest.approx(jump, rel=2e-3, abs=2e-6)
+    assert on[2]["var_u"] - off[2]["var_u"] == pytest.approx(jump, rel=5e-4, abs=2e-6)
 
 
 @needs_tools
