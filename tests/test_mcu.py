@@ -817,8 +817,8 @@ def test_calibrated_flight_image_computed_ahead_logs_the_same_bits(cache):
 @needs_tools
 def test_8051_range_only_lost_track_gives_the_guard_the_radio_speed(cache):
     """The range-only akf on paper_blind (95% of the echoes dropped): the track is lost again and again and the
-    guard decides on the radio range. There a range-only u-hat is a coast; wg_cycle.c gives the guard the radio's
-    relative speed instead (as firmware/wingman.py and the reference do). The 8051's decisions equal the float64
+    guard decides on the radio range. There a range-only u-hat is a coast; wg_guard.c takes the radio's
+    relative speed instead (as the Python Guard does with radio_u). The 8051's decisions equal the float64
     reference's, and they were taken where u-hat and the radio speed differ (with the reference handing the guard
     u-hat instead, mcu-check of this stream fails from cycle 114 on: mode and event)."""
     from wingguard.mcu.agreement import compare

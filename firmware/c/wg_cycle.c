@@ -70,7 +70,6 @@ uint8_t wg_on_echo(void)
     uint32_t t_ms;
     int32_t age_ms, radio_age_ms;
     uint8_t leader, mode, ev;
-    float u;
 
     WG_PHASE(WG_PH_UPDATE);
     if (wg_in.flags & WG_IN_Z)  /* pings in a row without an echo for the filter (timed out, or refused) */
@@ -89,14 +88,7 @@ uint8_t wg_on_echo(void)
     leader = wg_in.flags & WG_IN_LEADER;
     age_ms = (int32_t)(t_ms - wg_in.leader_ms);
     radio_age_ms = leader ? age_ms : (int32_t)t_ms;  /* since boot if nothing heard yet */
-    u = wg_out.u;
-#if !WG_USE_SPEED
-    /* the track lost and the radio deciding: a range-only u-hat is a coast with nothing behind it (a held
-     * closing rate keeps EVADE from releasing on the radio range), so the guard gets the radio's relative speed */
-    if (wg_out.aid_fresh && wg_track_lost())
-        u = wg_out.aid_zu;
-#endif
-    ev = wg_guard_update(t_ms, wg_out.valid, wg_out.r, u, wg_out.a, wg_out.var_r,
+    ev = wg_guard_update(t_ms, wg_out.valid, wg_out.r, wg_out.u, wg_out.a, wg_out.var_r,
                          t_ms - last_range_ms, radio_age_ms);
     mode = wg_guard_mode();
     wg_out.mode = mode;

@@ -49,6 +49,12 @@ uint8_t wg_guard_update(uint32_t t_ms, uint8_t valid, float r, float u, float a,
 #if !WG_TRIGGER_PREDICTIVE
     (void)a;
 #endif
+#if !WG_USE_SPEED
+    /* the track lost and the radio deciding: a range-only u-hat is a coast with nothing behind it (a held
+     * closing rate keeps EVADE from releasing on the radio range), so the rules take the radio's relative speed */
+    if (valid && have_rr && (range_age_ms > WG_RANGE_TIMEOUT_MS || var_r > WG_VAR_BOUND))
+        u = wg_out.aid_zu;
+#endif
     if (!valid) {  /* no estimate yet: nothing to evade from; not safe either once the ranger stays silent */
         if (mode == WG_FAILSAFE || range_age_ms <= WG_RANGE_TIMEOUT_MS)
             return WG_EV_NONE;

@@ -201,10 +201,8 @@ class KalmanFilter:
         self.Q = tuple(float(Q[i, j]) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))
         self.R = float(R)
         self.R_u = float(R_u)
-        h, T, v = self.h, self.T, (float(input_var) if use_input else 0.0)
-        # input_var G G' + range_walk e0 e0': the unscaled floor of Q_k
-        self.Q_input = (v * h * h + float(range_walk), v * h * T, 0.0, v * T * T, 0.0, 0.0)
-        self._G = (h, T)  # the input's first two components (its third is 0)
+        self._input_var, self._range_walk = (float(input_var) if use_input else 0.0), float(range_walk)
+        self._set_input_vector(self.h, self.T)
         self.input_jump = float(input_jump) if use_input else 0.0
         self.stale_input_var = float(stale_input_var) if (use_input and use_speed) else 0.0
         # (m/s^2)^2, the white error of the c held over the coming period, added as own_input_var G G' at the next
@@ -442,6 +440,13 @@ class KalmanFilter:
                   q11 - beta * p01 * p01, q12 - beta * p01 * p02, q22 - beta * p02 * p02]
         return True
 
+    def _set_input_vector(self, g0: float, g1: float) -> None:
+        """The input vector G = [g0, g1, 0] of a known acceleration held over the period ([T^2/2, T, 0]; a Singer
+        row's Gamma) and the unscaled floor of Q_k it sets: input_var G G' + range_walk e0 e0'."""
+        v = self._input_var
+        self._G = (g0, g1)
+        self.Q_input = (v * g0 * g0 + self._range_walk, v * g0 * g1, 0.0, v * g1 * g1, 0.0, 0.0)
+
     def predict(self, c: float = 0.0) -> None:
         """Time update with the known acceleration ``c`` (m/s^2) held over the period."""
         T, h = self.T, self.h
@@ -528,10 +533,7 @@ class SingerKF(KalmanFilter):
             g = np.asarray(Gamma, dtype=float)
             if g.shape != (3,) or g[2] != 0.0:
                 raise ValueError("Gamma must be a 3-vector with Gamma[2] = 0 (c enters the speed)")
-            g0, g1 = float(g[0]), float(g[1])
-            self._G = (g0, g1)
-            v = float(kw.get("input_var", 0.0)) if self.use_input else 0.0
-            self.Q_input = (v * g0 * g0 + float(kw.get("range_walk", 0.0)), v * g0 * g1, 0.0, v * g1 * g1, 0.0, 0.0)
+            self._set_input_vector(float(g[0]), float(g[1]))
 
     def predict(self, c: float = 0.0) -> None:
         """Time update x = Phi x + Gamma c, P = Phi P Phi' + s Q (Phi upper triangular; c = 0 without input)."""

@@ -345,18 +345,14 @@ class WingmanFirmware:
         cov = self._cov() if f.initialized and self._need_cov else None
         v_own = 0.5 * (vl + vr)
         radio_r = radio_range(leader, age, x, y) if leader is not None and age <= self.aid_timeout else math.nan
-        u_guard = u
-        if (radio_r == radio_r and not self._fuses_speed and f.initialized
-                and (t - self.last_range_t > self.range_timeout + 1e-6 or var_r > self.var_bound)):
-            # the track is lost and the radio decides (Guard: by_radio); this row's u-hat does not take the radio
-            # speed, so it is a coast with nothing behind it (a held closing rate would keep EVADE from releasing
-            # and trigger it on the radio range, the wingman falling back for good): the radio's relative speed
+        radio_u = math.nan
+        if radio_r == radio_r and not self._fuses_speed:  # a range-only row: the guard's u while the track is lost
             zu_now = zu if zu is not None else radio_aids(leader, age, heading, x, y, v_own, a_own, r_aid,
                                                            self.aid_timeout)[1]
             if zu_now is not None:
-                u_guard = zu_now
-        event = self.guard.update(t, r, u_guard, a, var_r, t - self.last_range_t, radio_age, cov, v_own, radio_r,
-                                  self.timeouts)
+                radio_u = zu_now
+        event = self.guard.update(t, r, u, a, var_r, t - self.last_range_t, radio_age, cov, v_own, radio_r,
+                                  self.timeouts, radio_u)
         mode = self.guard.mode
         # 5. wheel speed targets
         v, w = ap.command(mode, event is not None, r, u, leader, age, x, y, heading, radio_r,

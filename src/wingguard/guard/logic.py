@@ -27,9 +27,9 @@ The paper's rule, with DESIGN.md section 5's additions:
   over ``horizon`` at the closing rate u_hat (radio-aided), reaches
   r_warn (r_hat is not used while the track is lost: nothing measured it;
   the same rule applies in any mode then, and EVADE is released on the
-  radio range too; a row whose u_hat does not take the radio's speed gets
-  the radio's relative speed from the firmware as u then, its u_hat being
-  a coast); RECOVER -> FAILSAFE when the radio goes silent too (then the
+  radio range too; a row whose u_hat does not take the radio's speed
+  passes it as ``radio_u``, which stands in for its coasted u_hat then);
+  RECOVER -> FAILSAFE when the radio goes silent too (then the
   wingman holds: slows to the failsafe speed, heading held).
 * An echo timeout is information: the leader is beyond the ranger's reach
   or not in its cone. Outside FORMATION or with the track lost, after
@@ -245,7 +245,7 @@ class Guard:
 
     def update(self, t: float, r: float, u: float, a: float, var_r: float,
                range_age: float, radio_age: float, cov=None, v_own: float = math.nan,
-               radio_r: float = math.nan, timeouts: int = 0) -> Event | None:
+               radio_r: float = math.nan, timeouts: int = 0, radio_u: float = math.nan) -> Event | None:
         """Advance one cycle; returns the transition made, if any.
 
         Parameters
@@ -270,9 +270,18 @@ class Guard:
         timeouts : int
             Pings in a row, this cycle's included, that gave the filter no echo
             (timed out, or refused by the firmware as unconfirmed).
+        radio_u : float, optional
+            The radio's relative speed, m/s, given by a caller whose u_hat
+            does not take it (a range-only row; NaN: none). While the track
+            is lost and the radio range is fresh it replaces u: u_hat is a
+            coast with nothing behind it then, and a held closing rate would
+            keep EVADE from releasing on the radio range.
         """
         c = self.cfg
         mode = self.mode
+        if (radio_u == radio_u and r == r and radio_r == radio_r
+                and (range_age > c.range_timeout + TIME_EPS or var_r > c.var_bound)):
+            u = radio_u
         if r == r:
             if self.t_first is None:
                 self.t_first = t

@@ -140,12 +140,9 @@ def reference_run(scn: Scenario, vec: CycleVectors, filter_name: str = "akf-radi
             last_range_ms = t_ms
         # guard (exact decimal times, see the module docstring)
         radio_age = Decimal(age_ms) / ms if leader is not None else t
-        range_age = Decimal(t_ms - last_range_ms) / ms
-        u_guard = u  # a range-only row with the track lost: the guard takes the radio's relative speed (wg_cycle.c)
-        if (not use_speed and initialized and zu_aid is not None
-                and (range_age > Decimal(str(scn.guard.range_timeout)) or var_r > scn.guard.var_bound)):
-            u_guard = zu_aid
-        event = guard.update(t, r, u_guard, a, var_r, range_age, radio_age, None, math.nan, radio_r, timeouts)
+        radio_u = zu_aid if (zu_aid is not None and not use_speed) else math.nan  # a range-only row (wg_guard.c)
+        event = guard.update(t, r, u, a, var_r, Decimal(t_ms - last_range_ms) / ms, radio_age, None, math.nan,
+                             radio_r, timeouts, radio_u)
         mode = guard.mode
         # autopilot and mixing
         v, w = ap.command(mode, event is not None, r, u, leader, age, x, y, heading, radio_r,
