@@ -8,15 +8,21 @@ Traces one run with ``sys.settrace`` opcode events (slow: ~1 min for 30 s of
 it does not move with a shared machine's load, so two commits compare
 exactly; it weighs every opcode alike (a float multiply as much as a call),
 so it is a proxy for where the interpreter spends its time, not a timing.
+It counts this checkout's Python source (``WINGGUARD_PURE=1``, set below): the
+compiled install runs no bytecode in those modules.
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import os
 import sys
 
-from wingguard.config import load_scenario
+# sys.settrace sees Python bytecode only: count the per-cycle modules from their source, not the compiled build
+os.environ["WINGGUARD_PURE"] = "1"
+
+from wingguard.config import load_scenario  # noqa: E402  (after the switch above)
 from wingguard.sim.runner import run_closed_loop
 
 BLOCKS = (("firmware/", "firmware side"), ("estimation/", "firmware side"), ("guard/", "firmware side"),

@@ -5,9 +5,12 @@ Run: nice -n 10 python benchmarks/speedup.py [--runs 6] [--rounds 3] [--campaign
 
 The reference commit is checked out into a temporary git worktree and imported
 from its own src/ (PYTHONPATH; the same interpreter and installed packages as
-this checkout). Every measurement is a fresh child process, and the two
-versions take turns (ref, new, new, ref, ...), so a load change on a shared
-machine hits both alike. Workloads:
+this checkout). This checkout runs twice: as installed ("new": the per-cycle
+modules compiled with mypyc, wingguard/_compiled.py) and from its Python source
+("pure": ``WINGGUARD_PURE=1``), so the table shows what the code changes bought
+and what the compilation bought apart. Every measurement is a fresh child
+process, and the sides take turns (ref, pure, new, new, pure, ref, ...), so a
+load change on a shared machine hits all alike. Workloads:
 
 * run: ``--runs`` full runs of ``paper`` (120 s simulated, guarded and
   unguarded alternately), each ``run_closed_loop`` + ``summarize`` in
@@ -106,9 +109,13 @@ def load() -> str:
     return f"load average {a:.2f} {b:.2f} {c:.2f}"
 
 
-def child(src: Path, code: str, *args: str, timeout: float = 3600.0) -> tuple[dict | None, float]:
-    """Run ``code`` in a fresh interpreter importing wingguard from ``src``; (its JSON line, wall s)."""
+def child(side: tuple[Path, dict], code: str, *args: str, timeout: float = 3600.0) -> tuple[dict | None, float]:
+    """Run ``code`` in a fresh interpreter importing wingguard from ``side``'s src/ with its environment
+    (``WINGGUARD_PURE=1`` for this checkout's Python source); (its JSON line, wall s)."""
+    src, extra = side
     env = dict(os.environ, PYTHONPATH=str(src), PYTHONHASHSEED="0")
+    env.pop("WINGGUARD_PURE", None)  # only the side that asks for the source gets it
+    env.update(extra)
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True, text=True,
                        timeout=timeout, cwd=tempfile.gettempdir())
@@ -133,7 +140,7 @@ def interleaved(rounds: int, sides: dict, measure) -> dict[str, list]:
     res = {name: [] for name in sides}
     names = list(sides)
     for i in range(rounds):
-        for name in (names if i % 2 == 0 else names[::-1]):
+        for name in (names if i % 2 == 0 else names[::-1]):  # ref, pure, new, new, pure, ref, ...
             res[name].append(measure(name, sides[name], i))
     return res
 
@@ -165,11 +172,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(wt), ref_sha], check=True,
                        capture_output=True)
-        sides = {"ref": wt / "src", "new": ROOT / "src"}
-        for src in sides.values():
+        # ref: that commit (pure Python); pure: this checkout from its .py source (WINGGUARD_PURE=1); new: this
+        # checkout as installed (its per-cycle modules compiled with mypyc when the install built them)
+        sides = {"ref": (wt / "src", {}), "pure": (ROOT / "src", {"WINGGUARD_PURE": "1"}), "new": (ROOT / "src", {})}
+        for src, _ in sides.values():
             check_import(src)
+        built = subprocess.run([sys.executable, "-c", "from wingguard._compiled import compiled; print(len(compiled()))"],
+                               env=dict(os.environ, PYTHONPATH=str(ROOT / "src")), capture_output=True, text=True,
+                               check=True).stdout.strip()
         print(f"machine: {machine()}")
-        print(f"ref = {args.ref} ({ref_sha[:10]}, temporary worktree), new = {head} ({ROOT})")
+        print(f"ref = {args.ref} ({ref_sha[:10]}, temporary worktree), new = {head} ({ROOT}; {built} modules "
+              f"compiled), pure = the same checkout from its Python source")
         print(f"start: {load()}\n", flush=True)
 
         def run_measure(name, src, i):
@@ -208,14 +221,18 @@ def main(argv: list[str] | None = None) -> int:
         ratios = {"run": run_rate["new"] / run_rate["ref"], "run_cpu": run_cpu["ref"] / run_cpu["new"],
                   "cli": cli_wall["ref"] / cli_wall["new"], "campaign": camp_rate["new"] / camp_rate["ref"],
                   "campaign_cpu": camp_cpu["ref"] / camp_cpu["new"]}
-        print(f"{'':40s}{'ref':>10s}{'new':>10s}{'ratio':>9s}")
+        pure = {"run": run_rate["new"] / run_rate["pure"], "run_cpu": run_cpu["pure"] / run_cpu["new"],
+                "cli": cli_wall["pure"] / cli_wall["new"], "campaign": camp_rate["new"] / camp_rate["pure"],
+                "campaign_cpu": camp_cpu["pure"] / camp_cpu["new"]}
+        print(f"{'':40s}{'ref':>10s}{'pure':>10s}{'new':>10s}{'new/ref':>9s}{'new/pure':>9s}")
         rows = [("run throughput, runs/s (wall)", run_rate, "run", "{:10.2f}"),
                 ("run CPU per run, ms", {k: 1e3 * v for k, v in run_cpu.items()}, "run_cpu", "{:10.1f}"),
                 ("wingguard run --no-plots, s (wall)", cli_wall, "cli", "{:10.2f}"),
                 ("campaign throughput, runs/s (wall)", camp_rate, "campaign", "{:10.2f}"),
                 ("campaign CPU per run, ms", {k: 1e3 * v for k, v in camp_cpu.items()}, "campaign_cpu", "{:10.1f}")]
         for label, vals, key, fmt in rows:
-            print(f"{label:40s}{fmt.format(vals['ref'])}{fmt.format(vals['new'])}{ratios[key]:8.2f}x")
+            print(f"{label:40s}{fmt.format(vals['ref'])}{fmt.format(vals['pure'])}{fmt.format(vals['new'])}"
+                  f"{ratios[key]:8.2f}x{pure[key]:8.2f}x")
         print(f"\na 6,000-run campaign at the measured new rate: {6000 / camp_rate['new'] / 60:.1f} min on "
               f"{args.workers} workers at this load; its CPU, {6000 * camp_cpu['new'] / 60:.1f} CPU-min, is "
               f"{6000 * camp_cpu['new'] / args.workers / 60:.1f} min on {args.workers} idle cores")

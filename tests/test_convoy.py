@@ -163,20 +163,35 @@ def test_a_wingman_does_not_start_its_track_on_the_predecessors_ping():
     assert np.max(np.abs(r_hat[ok] - r_true[ok])) < 2.0  # never locked on the 4-5 m early echo
 
 
-def test_a_chains_robots_take_no_sub_step_longer_than_the_pairs(monkeypatch):
+_SPY_ADVANCE = r"""
+import json
+from wingguard.config import load_scenario
+from wingguard.plant.robot import DiffDriveRobot
+from wingguard.sim.runner import run_closed_loop
+pieces = []
+real = DiffDriveRobot.advance
+def spy(self, dt, substeps=4):
+    pieces.append((dt, substeps))
+    return real(self, dt, substeps)
+DiffDriveRobot.advance = spy
+run_closed_loop(load_scenario("convoy").with_overrides(**{"formation.wingmen": 3}), 2, duration=20.0)
+print(json.dumps(pieces))
+"""
+
+
+def test_a_chains_robots_take_no_sub_step_longer_than_the_pairs():
     """Every integration piece of a chain (any length, between events) is cut into sub-steps <= T/4, the pair's."""
-    from wingguard.plant.robot import DiffDriveRobot
+    import json
+    import os
+    import subprocess
+    import sys
 
-    scn = load_scenario("convoy").with_overrides(**{"formation.wingmen": 3})
-    pieces = []
-    real = DiffDriveRobot.advance
-
-    def spy(self, dt, substeps=4):
-        pieces.append((dt, substeps))
-        return real(self, dt, substeps)
-
-    monkeypatch.setattr(DiffDriveRobot, "advance", spy)
-    run_closed_loop(scn, 2, duration=20.0)
+    # a spy on DiffDriveRobot.advance sees the calls only from the Python source (compiled callers call the
+    # compiled method directly): the run is made from source, which computes the same pieces (tests/test_compiled.py)
+    out = subprocess.run([sys.executable, "-c", _SPY_ADVANCE], env={**os.environ, "WINGGUARD_PURE": "1"},
+                         capture_output=True, text=True, check=True)
+    pieces = json.loads(out.stdout)
+    scn = load_scenario("convoy")
     dts = np.array([d for d, _ in pieces])
     steps = np.array([k for _, k in pieces])
     assert len(pieces) > 1000 and dts.max() > scn.period  # a late event: a piece longer than a period too

@@ -97,11 +97,11 @@ class _DigiReader(xbee.FrameReader):
 
     def __init__(self, *args, **kw) -> None:
         super().__init__(*args, **kw)
-        self._buf = bytearray()
+        self._ref_buf = bytearray()  # its own name: the compiled FrameReader's _buf holds bytes only
 
     def feed(self, data: bytes) -> list[bytes]:
         """The buffered loop: find the next start delimiter, unescape up to it, check, drop it."""
-        buf = self._buf
+        buf = self._ref_buf
         self.bytes_in += len(data)
         buf += data
         out: list[bytes] = []
@@ -115,7 +115,7 @@ class _DigiReader(xbee.FrameReader):
                     break
             self._in_garbage = False
             j = buf.find(xbee.START, 1)
-            raw = xbee.unescape(buf[1:j] if j > 0 else buf[1:])  # length, frame data, checksum
+            raw = xbee.unescape(bytes(buf[1:j] if j > 0 else buf[1:]))  # length, frame data, checksum
             if len(raw) < 2:
                 if j < 0:
                     break  # wait for the length field

@@ -17,6 +17,13 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
+import os as _os
+
+if _os.environ.get("WINGGUARD_PURE"):  # the per-cycle modules from their .py source, not the compiled extensions
+    from ._compiled import use_pure_source as _use_pure_source
+
+    _use_pure_source()
+
 __all__ = ["load_scenario", "run", "summarize", "host_timing", "timeseries", "write_run", "Scenario",
            "ScenarioError", "UsageError", "__version__"]
 

@@ -193,7 +193,7 @@ def _filter_names() -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="wingguard", description="wingguard: leader/wingman anti-collision with an Adaptive Kalman "
                "Filter, and its HIL platform. Run 'wingguard COMMAND --help' for a command's options.")
-    p.add_argument("--version", action="version", version=f"wingguard {__version__}")
+    p.add_argument("--version", action="version", version=f"wingguard {__version__} ({_build()})")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     names = _filter_names()
 
@@ -248,6 +248,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _build() -> str:
+    """How the per-cycle modules run here: compiled (mypyc) or from their Python source."""
+    from ._compiled import MODULES, compiled
+
+    n = len(compiled())
+    return f"{n} of {len(MODULES)} per-cycle modules compiled" if n else "pure Python"
+
+
+def _warn_stale() -> None:
+    """One line on stderr when an editable checkout's compiled modules were built from another source."""
+    from ._compiled import PURE_ENV, stale
+
+    old = stale()
+    if old:
+        print(f"wingguard: warning: the compiled {', '.join(m.rsplit('.', 1)[1] for m in old)} "
+              f"{'was' if len(old) == 1 else 'were'} built from another version of the source, and the edited "
+              f"source does not run: pip install -e . rebuilds; {PURE_ENV}=1 runs the source", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         parser = build_parser()
@@ -255,6 +274,7 @@ def main(argv: list[str] | None = None) -> int:
             args = parser.parse_args(argv)
         except SystemExit as exc:  # --help, --version, or a one-line usage error (exit 2)
             return exc.code if isinstance(exc.code, int) else 2
+        _warn_stale()
         return args.func(args)
     except (ScenarioError, UsageError) as exc:
         print(f"wingguard: error: {exc}", file=sys.stderr)

@@ -38,12 +38,20 @@ ablation that chose the default):
 from __future__ import annotations
 
 import math
+from typing import Any
 
-from .kf import KalmanFilter, SingerKF
+from .kf import KalmanFilter, singer_predict, singer_setup
 
 __all__ = ["WeightLayer", "AdaptiveKalmanFilter", "COUPLINGS"]
 
 COUPLINGS = ("none", "output", "qscale", "fading", "predict")
+# the default coupling, as a name: mypyc 2.5 fails building a text signature for this __init__ (its **kf comes
+# out positional); a default that is not a literal makes it leave the signature out
+_QSCALE = COUPLINGS[2]
+# the packed hot-path state (_after_update_fast): B (3), W (3), P^w (6), nu-bar, E[nu^2], nu, eps; and its constants
+_Packed = tuple[float, float, float, float, float, float, float, float, float, float, float, float, float, float, float,
+                float]
+_Consts = tuple[float, float, float, float, float, float, float, float, float]
 
 
 class WeightLayer:
@@ -83,7 +91,7 @@ class WeightLayer:
         self.w = [1.0] + [0.0] * (M - 1)
         p0 = self.p0
         # M = 3 keeps the six unique entries of P^w flat (hot path); other M a nested list
-        self._P = (p0, 0.0, 0.0, p0, 0.0, p0) if M == 3 else [[p0 if i == j else 0.0 for j in range(M)] for i in range(M)]
+        self._P: Any = (p0, 0.0, 0.0, p0, 0.0, p0) if M == 3 else [[p0 if i == j else 0.0 for j in range(M)] for i in range(M)]
         self.hist: list[tuple[float, ...]] = []  # most recent first
         self._B: list[tuple[float, ...]] | None = None  # B_k of the last update
         self.nu = (0.0,) * self.dim  # weight innovation nu_k
@@ -222,7 +230,7 @@ class AdaptiveKalmanFilter(KalmanFilter):
 
     name = "akf"
 
-    def __init__(self, T: float, Q, R: float, *, coupling: str = "qscale", order: int = 3,
+    def __init__(self, T: float, Q, R: float, *, coupling: str = _QSCALE, order: int = 3,
                  xi_min: float = 1e-3, forgetting: float = 0.98, s_min: float = 0.1,
                  s_max: float = 1.0, memory: float = 10.0, rise: float = 4.0,
                  window: float = 1.0, detector: str = "smoothed", fade_max: float = 1.3,
@@ -245,7 +253,7 @@ class AdaptiveKalmanFilter(KalmanFilter):
         self.rise = float(rise)
         self._slope = (self.s_max - self.s_min) / (self.rise - 1.0)
         L = self._layer
-        self._consts = (1.0 / L.lam, L.p_max if L.lam != 1.0 else -1.0, L.xi, self.beta, self.alpha,
+        self._consts: _Consts = (1.0 / L.lam, L.p_max if L.lam != 1.0 else -1.0, L.xi, self.beta, self.alpha,
                         self._var_gain, self.s_min, self.s_max, self._slope)
         self.blend = float(blend)
         super().__init__(T, Q, R, **kf)
@@ -253,7 +261,7 @@ class AdaptiveKalmanFilter(KalmanFilter):
 
     def reset(self) -> None:
         super().reset()
-        self._st = None  # packed hot-path state (see _after_update_fast)
+        self._st: Any = None  # packed hot-path state (see _after_update_fast)
         self._layer.reset()
         self.eps_mean = math.nan  # long-memory mean of the normalized innovation (raw detector)
         n = self._layer.dim
@@ -330,7 +338,8 @@ class AdaptiveKalmanFilter(KalmanFilter):
         """The default configuration (range-only layer, M = 3, smoothed detector, Q scaling)
         with WeightLayer._update_m3 and the detector inlined on one packed state tuple:
         the per-cycle hot path. Tested bit for bit against the general path."""
-        b0, b1, b2, w0, w1, w2, p00, p01, p02, p11, p12, p22, nb, m, _, _ = self._st
+        st: _Packed = self._st  # typed: compiled, the floats unpack unboxed
+        b0, b1, b2, w0, w1, w2, p00, p01, p02, p11, p12, p22, nb, m, _, _ = st
         il, p_max, xi, beta, alpha, g, s_min, s_max, slope = self._consts
         if p00 + p11 + p22 < p_max:  # P^w_{k|k-1} = P^w_{k-1} / lambda
             p00, p01, p02, p11, p12, p22 = p00 * il, p01 * il, p02 * il, p11 * il, p12 * il, p22 * il
@@ -384,14 +393,18 @@ class AdaptiveKalmanFilter(KalmanFilter):
     def predict(self, c: float = 0.0) -> None:
         if self.coupling == "predict" and self.layer.ready:
             prior = self.layer.predict_next()
-            super().predict(c)
+            self._base_predict(c)
             b = self.blend  # blend the components the layer regresses (r, or r, u, a)
             self.x = [(1.0 - b) * xi + b * pi for xi, pi in zip(self.x, prior)] + self.x[len(prior):]
             return
-        super().predict(c)
+        self._base_predict(c)
+
+    def _base_predict(self, c: float) -> None:
+        """The primary filter's time update: the CA model's (:class:`SingerAKF`: the Singer model's)."""
+        KalmanFilter.predict(self, c)
 
 
-class SingerAKF(AdaptiveKalmanFilter, SingerKF):
+class SingerAKF(AdaptiveKalmanFilter):
     """The paper's adaptive layer on the mean-reverting base model (:class:`~wingguard.estimation.kf.SingerKF`).
 
     The weight layer and its Q-scaling coupling are :class:`AdaptiveKalmanFilter`'s;
@@ -399,3 +412,10 @@ class SingerAKF(AdaptiveKalmanFilter, SingerKF):
     """
 
     name = "akf-singer"
+
+    def __init__(self, T: float, Q, R: float, *, Phi=None, Gamma=None, **kw) -> None:
+        super().__init__(T, Q, R, **kw)
+        singer_setup(self, Phi, Gamma)
+
+    def _base_predict(self, c: float) -> None:
+        singer_predict(self, c)

@@ -19,8 +19,10 @@ plain KF; adaptive variants set them in the ``_after_update`` hook.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 __all__ = ["KalmanFilter", "SingerKF", "gate_threshold", "TOBIT_P", "TOBIT_B", "tobit_constants", "tobit_ell"]
 
@@ -104,6 +106,7 @@ def _joseph(P: list, c0: float, c1: float, c2: float, S: float, k0: float, k1: f
     ]
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # subclassed by interpreted code (see wingguard/_compiled.py)
 class KalmanFilter:
     """Kalman filter on X = [r, u, a] with range (and optional speed) updates.
 
@@ -213,13 +216,14 @@ class KalmanFilter:
         # covariance with the speed measurement's error (the same encoder reading), (m/s^2)^2 and m^2/s^3, and
         # whether a-hat's own variance takes them too (else only its covariances with r-hat and u-hat); the firmware
         # sets them each cycle before the step (filter.own_output_noise); None: the estimate's covariance is P
-        self.out_noise = None
+        self.out_noise: Any = None
+        self.F: Any = None  # the Singer model's upper-triangular Phi (singer_setup); None: the CA model
         self.gate = math.inf if gate_prob is None else gate_threshold(gate_prob)
         self.max_rejects = int(max_rejects)
         self.use_input = use_input
         self.use_speed = use_speed
         self.P0_diag = P0_diag
-        self.censor_reach = None if censor_reach is None else float(censor_reach)
+        self.censor_reach: Any = None if censor_reach is None else float(censor_reach)
         self.censor_half_tof = float(censor_half_tof)
         self.censor_dropout = float(censor_dropout)
         self._tobit_k = tobit_constants(self.censor_dropout)
@@ -246,7 +250,7 @@ class KalmanFilter:
         self._sQ_scale = math.nan  # s of the cached s * Q
         self._sQ = self.Q
         self.fading = 1.0  # lambda_k
-        self.out_cov = None  # (d02, d12, d22) the output's covariance adds to P (out_noise), None: none
+        self.out_cov: Any = None  # (d02, d12, d22) the output's covariance adds to P (out_noise), None: none
 
     @property
     def estimate(self) -> tuple[float, float, float]:
@@ -523,35 +527,47 @@ class SingerKF(KalmanFilter):
 
     name = "singer"
 
-    def __init__(self, T: float, Q, R: float, *, Phi, Gamma=None, **kw) -> None:
+    def __init__(self, T: float, Q, R: float, *, Phi=None, Gamma=None, **kw) -> None:
         super().__init__(T, Q, R, **kw)
-        F = np.asarray(Phi, dtype=float)
-        if F.shape != (3, 3) or F[1, 0] != 0.0 or F[2, 0] != 0.0 or F[2, 1] != 0.0:
-            raise ValueError("Phi must be 3x3 upper triangular")
-        self.F = tuple(float(F[i, j]) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))
-        if Gamma is not None:
-            g = np.asarray(Gamma, dtype=float)
-            if g.shape != (3,) or g[2] != 0.0:
-                raise ValueError("Gamma must be a 3-vector with Gamma[2] = 0 (c enters the speed)")
-            self._set_input_vector(float(g[0]), float(g[1]))
+        singer_setup(self, Phi, Gamma)
 
     def predict(self, c: float = 0.0) -> None:
-        """Time update x = Phi x + Gamma c, P = Phi P Phi' + s Q (Phi upper triangular; c = 0 without input)."""
-        f00, f01, f02, f11, f12, f22 = self.F
-        x0, x1, x2 = self.x
-        if c:
-            g0, g1 = self._G
-            self.x = [f00 * x0 + f01 * x1 + f02 * x2 + g0 * c, f11 * x1 + f12 * x2 + g1 * c, f22 * x2]
-        else:
-            self.x = [f00 * x0 + f01 * x1 + f02 * x2, f11 * x1 + f12 * x2, f22 * x2]
-        p00, p01, p02, p11, p12, p22 = self.P
-        # A = Phi P (rows of Phi times the symmetric P)
-        a00 = f00 * p00 + f01 * p01 + f02 * p02
-        a01 = f00 * p01 + f01 * p11 + f02 * p12
-        a02 = f00 * p02 + f01 * p12 + f02 * p22
-        a12 = f11 * p12 + f12 * p22
-        a22 = f22 * p22
-        # P = A Phi' + s Q
-        q = self._sQ if self._sQ_scale == self.q_scale else self._scale_q()
-        self.P = [a00 * f00 + a01 * f01 + a02 * f02 + q[0], a01 * f11 + a02 * f12 + q[1], a02 * f22 + q[2],
-                  (f11 * p11 + f12 * p12) * f11 + a12 * f12 + q[3], a12 * f22 + q[4], a22 * f22 + q[5]]
+        """Time update x = Phi x + Gamma c, P = Phi P Phi' + s Q (:func:`singer_predict`)."""
+        singer_predict(self, c)
+
+
+def singer_setup(kf: KalmanFilter, Phi, Gamma) -> None:
+    """Give ``kf`` the Singer model's transition ``Phi`` (3x3 upper triangular) and input vector ``Gamma``
+    (None: [T^2/2, T, 0]); a function, not a method, so that :class:`SingerKF` and
+    :class:`~wingguard.estimation.akf.SingerAKF` share it without multiple inheritance."""
+    F = np.asarray(Phi, dtype=float)
+    if F.shape != (3, 3) or F[1, 0] != 0.0 or F[2, 0] != 0.0 or F[2, 1] != 0.0:
+        raise ValueError("Phi must be 3x3 upper triangular")
+    kf.F = tuple(float(F[i, j]) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))
+    if Gamma is not None:
+        g = np.asarray(Gamma, dtype=float)
+        if g.shape != (3,) or g[2] != 0.0:
+            raise ValueError("Gamma must be a 3-vector with Gamma[2] = 0 (c enters the speed)")
+        kf._set_input_vector(float(g[0]), float(g[1]))
+
+
+def singer_predict(kf: KalmanFilter, c: float = 0.0) -> None:
+    """Time update x = Phi x + Gamma c, P = Phi P Phi' + s Q (Phi upper triangular; c = 0 without input)."""
+    f00, f01, f02, f11, f12, f22 = kf.F
+    x0, x1, x2 = kf.x
+    if c:
+        g0, g1 = kf._G
+        kf.x = [f00 * x0 + f01 * x1 + f02 * x2 + g0 * c, f11 * x1 + f12 * x2 + g1 * c, f22 * x2]
+    else:
+        kf.x = [f00 * x0 + f01 * x1 + f02 * x2, f11 * x1 + f12 * x2, f22 * x2]
+    p00, p01, p02, p11, p12, p22 = kf.P
+    # A = Phi P (rows of Phi times the symmetric P)
+    a00 = f00 * p00 + f01 * p01 + f02 * p02
+    a01 = f00 * p01 + f01 * p11 + f02 * p12
+    a02 = f00 * p02 + f01 * p12 + f02 * p22
+    a12 = f11 * p12 + f12 * p22
+    a22 = f22 * p22
+    # P = A Phi' + s Q
+    q = kf._sQ if kf._sQ_scale == kf.q_scale else kf._scale_q()
+    kf.P = [a00 * f00 + a01 * f01 + a02 * f02 + q[0], a01 * f11 + a02 * f12 + q[1], a02 * f22 + q[2],
+            (f11 * p11 + f12 * p12) * f11 + a12 * f12 + q[3], a12 * f22 + q[4], a22 * f22 + q[5]]

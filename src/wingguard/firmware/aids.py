@@ -23,6 +23,7 @@ data only the wingman's own term remains and no speed is measured.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from ..types import LeaderState
 
@@ -31,7 +32,7 @@ __all__ = ["radio_aids", "radio_range", "refer_to_trigger", "own_motion", "own_m
 
 def radio_aids(leader: LeaderState | None, age: float, own_heading: float, own_x: float, own_y: float,
                own_speed: float, own_accel: float, r_hat: float, timeout: float,
-               lead: tuple[float, float] | None = None, transverse: bool = False):
+               lead: tuple[float, float, float] | None = None, transverse: bool = False):
     """Known relative acceleration c (m/s^2) and measured relative speed (m/s or None).
 
     Parameters
@@ -263,7 +264,7 @@ class LeaderLag:
         self.reset()
 
     def reset(self) -> None:
-        self.t = None  # s, stamp of the newest message
+        self.t: Any = None  # s, stamp of the newest message
         self.a = 0.0  # m/s^2, the leader's acceleration at that stamp
         self.cmd = 0.0  # m/s^2, the commanded acceleration in effect from that stamp
         self.heading = 0.0  # rad, its broadcast heading
@@ -329,7 +330,7 @@ class LeaderZOH:
         self.reset()
 
     def reset(self) -> None:
-        self.t = None  # s, stamp of the newest message
+        self.t: Any = None  # s, stamp of the newest message
         self.e = 0.0  # m/s, target minus speed just after the leader's step at that stamp
         self.cmd = 0.0  # m/s^2, its commanded acceleration from that stamp on
         self.heading = 0.0  # rad

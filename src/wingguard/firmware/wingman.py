@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from ..acoustics import speed_of_sound
 from ..config import Scenario
@@ -116,7 +117,7 @@ class WingmanFirmware:
         # filter.own_accel = "period-mean": once the wheel targets are set, the filter's held c gets the own mean
         # acceleration over the coming period under them (aids.own_mean_accel); a-hat keeps the one at the trigger
         self._own_mean = scn.filter.own_accel == "period-mean"
-        self._own_args = None
+        self._own_args: Any = None
         # filter.range_own_input: a range-only row with the own acceleration as its input gets the own term only (the
         # leader's broadcast is not its input); with own_accel = "period-mean", held as for the radio rows
         self._range_own = (scn.filter.range_own_input and getattr(self.filter, "use_input", False)
@@ -144,7 +145,7 @@ class WingmanFirmware:
         self.timeouts = 0  # pings in a row without an echo for the filter (timed out, or refused)
         # the track is lost (as the guard has it): no accepted echo for range_timeout, or var_r above var_bound
         self.range_timeout, self.var_bound = scn.guard.range_timeout, scn.guard.var_bound
-        self._reacq_z = None  # m, the previous echo while the track is lost
+        self._reacq_z: Any = None  # m, the previous echo while the track is lost
         self.reacquisitions = 0  # tracks restarted on two agreeing echoes after being lost
         self.agent, self.t_start = agent, t0
         self.radio = WingmanRadio(leader64=node_address(agent - 1))
@@ -186,14 +187,14 @@ class WingmanFirmware:
         self._delay = 0.0  # s the current cycle is stretched by
         self._last_rephase = -math.inf  # s
         self.rephases = 0
-        self.leader = None
+        self.leader: Any = None
         self.k = 0  # cycle counter
         self.last_range_t = 0.0  # s; boot counts as the last news, so start-up is not a failsafe
         self.cmd = (scn.leader.cruise_speed, scn.leader.cruise_speed)  # last wheel speed targets
         self._v_cmd_prev = scn.leader.cruise_speed  # m/s, last speed command (for the broadcast accel)
         self.deadline_overruns = 0
         self.radio_refused = 0  # leader states whose time stamp does not fit the clock
-        self._boot_z = None  # m, the previous echo while the filter waits to start
+        self._boot_z: Any = None  # m, the previous echo while the filter waits to start
         self._boot_tol = 4.0 * math.sqrt(scn.filter_r) + 0.5  # m, ~2.8 sigma of a difference of two echoes
         self._need_cov = scn.guard.trigger == "probabilistic"  # only that trigger reads the full covariance
         # read every cycle: plain attributes (the robot's wheel lag, acceleration and speed limits, wheel base)
@@ -220,7 +221,7 @@ class WingmanFirmware:
         self.k += 1
         # 1. trigger and read the range (blocks for the echo)
         echo = self.sensor.ping()
-        tof = echo.echo_time if echo.ticks is not None else self.echo_timeout
+        tof: float = echo.echo_time if echo.ticks is not None else self.echo_timeout  # type: ignore[assignment]
         t0 = self.clock.perf()
         # range_from_echo(echo, self.temp): 0.5 c(T) (n dt), with 0.5 c(T) computed once (the same value)
         z = None if echo.ticks is None else self._half_c * (echo.ticks * echo.tick)

@@ -49,6 +49,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from statistics import NormalDist
+from typing import Any
 
 from ..config import GuardConfig
 from ..types import Mode
@@ -164,19 +165,19 @@ class Guard:
         self.enabled = enabled
         self.reach = reach  # m, farthest range the ranger reports (its echo timeout); inf = no censoring
         self.recover = recover  # RECOVER on the radio range (control.recover_closing > 0)
-        self.stop_decel = None if evade_decel is None else cfg.stop_share * evade_decel  # m/s^2
+        self.stop_decel: Any = None if evade_decel is None else cfg.stop_share * evade_decel  # m/s^2
         self.mode = Mode.FORMATION
         self.entered = 0.0  # s, time the current mode was entered
         self.cause = ""  # current failsafe cause, "" if none
         # p >= p_alert  <=>  r_min <= r_safe + z sigma: the decision needs no erfc (the 8051 keeps z)
         self.z_alert = NormalDist().inv_cdf(1.0 - cfg.p_alert)
         self.last_p = math.nan  # probabilistic trigger: the breach probability at its last alert (for logs)
-        self.t_first = None  # time of the first estimate
+        self.t_first: Any = None  # time of the first estimate
         # the probabilistic rule waits until the track has had echoes for track_settle: the time since the first
         # estimate counts only over cycles in which an echo was taken (a track whose echoes were masked or lost
         # since it started still rests on its first one or two, with the start-up covariance)
         self.settled = 0.0  # s of track with echoes
-        self._t_prev = None  # s, the previous cycle with an estimate
+        self._t_prev: Any = None  # s, the previous cycle with an estimate
 
     def _probabilistic(self, r: float, u: float, a: float, cov, v_own: float, radio_age: float) -> str:
         """Alert reason, or "", from the breach probability over the stopping manoeuvre."""

@@ -10,9 +10,9 @@ the robot's wheels lag behind them, so the leader is never teleported.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from ..config import LeaderConfig, Maneuver
-from .robot import DiffDriveRobot
 
 __all__ = ["LeaderAutopilot", "MANEUVER_CODES"]
 
@@ -47,7 +47,7 @@ class LeaderAutopilot:
         The leader robot to command.
     """
 
-    def __init__(self, cfg: LeaderConfig, robot: DiffDriveRobot) -> None:
+    def __init__(self, cfg: LeaderConfig, robot: Any) -> None:  # a DiffDriveRobot, or what has command() and b, v
         self.robot = robot
         self.cruise = cfg.cruise_speed
         self.cruise_accel = cfg.cruise_accel

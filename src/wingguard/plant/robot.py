@@ -15,11 +15,14 @@ from __future__ import annotations
 
 import math
 
+from mypy_extensions import mypyc_attr
+
 from ..config import RobotConfig
 
 __all__ = ["DiffDriveRobot"]
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # subclassed by interpreted code (see wingguard/_compiled.py)
 class DiffDriveRobot:
     """A differential-drive robot integrated with fixed sub-steps.
 
@@ -105,7 +108,6 @@ class DiffDriveRobot:
         cmd_l, cmd_r, tau, am, b = self.cmd_l, self.cmd_r, self.tau, self.a_max, self.b
         nam = -am
         vl, vr, x, y, th0, odo = self.vl, self.vr, self.x, self.y, self.theta, self.odometer
-        cos, sin = math.cos, math.sin
         v0, w0 = 0.5 * (vl + vr), (vr - vl) / b
         al = (cmd_l - vl) / tau
         al = am if al > am else (nam if al < nam else al)
@@ -118,7 +120,7 @@ class DiffDriveRobot:
             hw, dth, dodo = 0.5 * wm * h, wm * h, (vm if vm > 0.0 else -vm) * h
             if hw == 0.0:  # straight: th0 + (+-0) is the same angle at every sub-step
                 th = th0 + hw
-                dx, dy = vm * cos(th) * h, vm * sin(th) * h
+                dx, dy = vm * math.cos(th) * h, vm * math.sin(th) * h
                 for _ in range(substeps):
                     x += dx
                     y += dy
@@ -127,8 +129,8 @@ class DiffDriveRobot:
             else:
                 for _ in range(substeps):
                     th = th0 + hw
-                    x += vm * cos(th) * h
-                    y += vm * sin(th) * h
+                    x += vm * math.cos(th) * h
+                    y += vm * math.sin(th) * h
                     th0 += dth
                     odo += dodo
             self.x, self.y, self.theta, self.odometer = x, y, th0, odo
@@ -140,8 +142,8 @@ class DiffDriveRobot:
             v1, w1 = 0.5 * (vl + vr), (vr - vl) / b
             vm, wm = 0.5 * (v0 + v1), 0.5 * (w0 + w1)  # midpoint rule for the pose
             th = th0 + 0.5 * wm * h
-            x += vm * cos(th) * h
-            y += vm * sin(th) * h
+            x += vm * math.cos(th) * h
+            y += vm * math.sin(th) * h
             th0 += wm * h
             odo += (vm if vm > 0.0 else -vm) * h
             k += 1

@@ -35,6 +35,7 @@ Receive Packet with a random non-zero mask, which the wingman's checksum
 from __future__ import annotations
 
 from collections import deque
+from typing import Any
 
 import numpy as np
 
@@ -110,7 +111,8 @@ class _Link:
     __slots__ = ("rng", "draws", "bad", "block")
 
     def __init__(self, rng: np.random.Generator, block: int = 64) -> None:
-        self.rng, self.draws, self.bad, self.block = rng, [], False, block
+        self.rng, self.bad, self.block = rng, False, block
+        self.draws: list[Any] = []
 
     def drop_drawn(self) -> None:
         """Forget the rows fetched ahead: the next frame refills from the generator."""
@@ -265,7 +267,7 @@ class SharedChannel:
                     for item in other[3]:
                         item[3] = True
                     other[3] = None
-        items: list | None = []
+        items: Any = []
         if collided:
             self.collisions += 1
             items = None
@@ -317,7 +319,7 @@ class SharedChannel:
         queue = self._rx_queue[rx]
         if not queue:
             return b""
-        chunks = []
+        chunks: list[bytes] = []
         bps, eps, popleft, take = self._bytes_per_s, _EPS, queue.popleft, chunks.append
         while queue:
             item = queue[0]

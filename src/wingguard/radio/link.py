@@ -10,9 +10,10 @@ rate into a :class:`~wingguard.radio.channel.RadioChannel`.
 from __future__ import annotations
 
 import math
+from typing import Any
+
 import numpy as np
 
-from wingguard.radio.channel import RadioChannel
 from wingguard.radio.payload import (PayloadError, decode_checked, decode_payload, encode_fields, encode_payload,
                                     payload_ok)
 from wingguard.radio.xbee import LEADER_ADDR64, FrameReader
@@ -146,7 +147,7 @@ class LeaderRadio:
         Broadcasts made.
     """
 
-    def __init__(self, channel: RadioChannel, rng: np.random.Generator | None = None) -> None:
+    def __init__(self, channel: Any, rng: np.random.Generator | None = None) -> None:
         cfg = channel.cfg
         self.channel = channel
         self.rate = cfg.rate  # Hz
@@ -155,7 +156,7 @@ class LeaderRadio:
         self._noisy = self.position_noise_std > 0.0 or self.speed_noise_std > 0.0
         if self._noisy and rng is None:
             raise ValueError("LeaderRadio: radio.position_noise_std/speed_noise_std > 0 need an rng")
-        self._rng = rng
+        self._rng: Any = rng
         self._noise: list[list[float]] = []
         self._next_tick = 0  # index k of the next send time k / rate
         self.seq = 0

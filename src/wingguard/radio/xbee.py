@@ -50,6 +50,7 @@ from digi.xbee.models.options import ReceiveOptions, TransmitOptions
 from digi.xbee.packets.base import XBeeAPIPacket
 from digi.xbee.packets.common import ReceivePacket, TransmitPacket
 from digi.xbee.packets.factory import build_frame
+from mypy_extensions import mypyc_attr
 
 __all__ = [
     "FrameError",
@@ -336,6 +337,7 @@ def _take_apart(piece: bytes) -> tuple[bytes, int, bool, bytes | None, bytes | N
     return hit
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # subclassed by interpreted code (see wingguard/_compiled.py)
 class FrameReader:
     """Streaming API mode 2 reader: bytes in, Receive Packet payloads out.
 

@@ -25,9 +25,11 @@ import math
 from array import array
 import time
 from dataclasses import dataclass, field
-from typing import Protocol
+from collections.abc import Sequence
+from typing import Any, Protocol
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from ..config import Scenario
 from ..firmware.wingman import WingmanFirmware
@@ -202,7 +204,10 @@ class SensedPorts:
     def __init__(self) -> None:
         self.s: Sensed | None = None
         self._radio = b""
-        self._echo = self._enc = self._heading = self._pos = None
+        self._echo: Any = None
+        self._enc: Any = None
+        self._heading: Any = None
+        self._pos: Any = None
         self.duty = (0.0, 0.0)
         self.sent: list[bytes] = []
 
@@ -241,6 +246,7 @@ class SensedPorts:
     perf = staticmethod(time.perf_counter)  # Clock: the host's, for the compute-time column only
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # subclassed by interpreted code (see wingguard/_compiled.py)
 class InProcessBackend:
     """The Python :class:`~wingguard.firmware.wingman.WingmanFirmware`, one call per cycle."""
 
@@ -248,7 +254,7 @@ class InProcessBackend:
     runs_chains = True  # open() takes agent= and t0=
 
     def __init__(self) -> None:
-        self.fw = None
+        self.fw: Any = None
         self.ports = SensedPorts()
 
     def open(self, scn: Scenario, seed: int, n_cycles: int, filter_name: str | None, guard_enabled: bool,
@@ -280,7 +286,7 @@ class InProcessBackend:
 
 def run_loop(scn: Scenario, seed: int, backend, filter_name: str | None = None,
              guard_enabled: bool = True, duration: float | None = None, progress=None,
-             branches: tuple = ()) -> RunRecord:
+             branches: Sequence = ()) -> RunRecord:
     """Run one scenario in closed loop with the firmware behind ``backend``.
 
     Parameters
@@ -429,6 +435,7 @@ def _run_agents(world: World, backends: list, n: int, T: float, phases: list, co
                 if kind == PING:
                     kk = done[i - 1]
                     rel = truth(i)
+                    row: Any
                     if inproc[i - 1]:  # truth_columns' values, in _TRUTH_KEYS order
                         r, u, a, _ = rel
                         L, W = agents[i - 1], agents[i]
@@ -488,11 +495,11 @@ def _run_agents(world: World, backends: list, n: int, T: float, phases: list, co
             if progress is not None and k % 100 == 0:
                 progress(k)
     finally:
-        for c, r, ip in zip(cols, rows, inproc):
-            _fill_columns(c, r, _TRUTH_KEYS + _LOG_KEYS if ip else None)
+        for c, agent_rows, ip in zip(cols, rows, inproc):
+            _fill_columns(c, agent_rows, _TRUTH_KEYS + _LOG_KEYS if ip else None)
 
 
-def _fill_columns(cols: dict, rows: list, keys: tuple | None) -> None:
+def _fill_columns(cols: dict, rows: Any, keys: tuple | None) -> None:
     """Write per-cycle rows into the NaN-filled column arrays.
 
     ``keys``: ``rows`` is an ``array("d")`` of the rows' values one after

@@ -8,8 +8,10 @@ takes motor duties back; nothing else crosses to the firmware.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
+from mypy_extensions import mypyc_attr
 
 from ..config import Scenario
 from ..plant.leader import LeaderAutopilot
@@ -38,7 +40,8 @@ class _Normals:
     __slots__ = ("rng", "buf")
 
     def __init__(self, rng: np.random.Generator) -> None:
-        self.rng, self.buf = rng, []
+        self.rng = rng
+        self.buf: list[Any] = []
 
     def take(self, n: int) -> list[float]:
         buf = self.buf
@@ -82,6 +85,7 @@ def relative_truth(leader: DiffDriveRobot, wingman: DiffDriveRobot) -> tuple[flo
     return r, u, a, off
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # subclassed by interpreted code (see wingguard/_compiled.py)
 class World:
     """The simulated plant for one run: a leader and ``formation.wingmen`` wingmen in a chain.
 
@@ -204,6 +208,7 @@ class World:
                 gens.append(g)
         for g, child in zip(gens, np.random.SeedSequence([int(seed), 0x5B1]).spawn(len(gens))):
             g.bit_generator.state = np.random.PCG64(child).state
+        holder: Any
         for holder in (*self.sensors, *self._nav, self.leader_radio,
                        *(link for links in self.channel.links.values() for _, link in links)):
             holder.drop_drawn()
@@ -246,7 +251,7 @@ class World:
         if abs(off) > half_cone or r_p + d > reach:
             return echo
         arrival = t_p + (r_p + d) / sensor.speed_of_sound - self.t  # s after this trigger
-        window = timeout if echo.ticks is None else echo.echo_time
+        window: Any = timeout if echo.ticks is None else echo.echo_time
         if not 0.0 < arrival < window:
             return echo
         self.crosstalk_echoes[i] += 1
