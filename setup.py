@@ -18,7 +18,11 @@ MODULES = COMPILED["MODULES"]
 
 
 class OptionalBuildExt(build_ext):
-    """A failed extension build leaves that module pure Python instead of failing the install."""
+    """A failed build leaves the whole install pure Python instead of failing it.
+
+    All or nothing: the compiled modules call each other natively through one shared library, so one
+    module left as source beside compiled ones would be a second copy of its classes.
+    """
 
     def finalize_options(self):
         super().finalize_options()
@@ -29,6 +33,10 @@ class OptionalBuildExt(build_ext):
         try:
             super().run()
         except Exception as exc:  # no compiler, no Python headers: the .py files are installed anyway
+            for ext in self.extensions:  # what was built before the failure goes too
+                path = self.get_ext_fullpath(ext.name)
+                if os.path.exists(path):
+                    os.remove(path)
             print(f"wingguard: compiling the per-cycle modules failed ({exc}); installing pure Python "
                   "(the same results, slower)", file=sys.stderr)
             return

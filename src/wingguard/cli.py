@@ -193,7 +193,7 @@ def _filter_names() -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="wingguard", description="wingguard: leader/wingman anti-collision with an Adaptive Kalman "
                "Filter, and its HIL platform. Run 'wingguard COMMAND --help' for a command's options.")
-    p.add_argument("--version", action="version", version=f"wingguard {__version__} ({_build()})")
+    p.add_argument("--version", action=_Version, nargs=0, help="show the version and whether the build is compiled")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     names = _filter_names()
 
@@ -246,6 +246,14 @@ def build_parser() -> argparse.ArgumentParser:
             raise
         module.add_commands(sub)
     return p
+
+
+class _Version(argparse.Action):
+    """``--version``: the build is looked up only when asked (not on every command's parser)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"wingguard {__version__} ({_build()})")
+        parser.exit()
 
 
 def _build() -> str:
